@@ -1,0 +1,193 @@
+"""Atomic, validated checkpoints of a training run (and of its replay buffer).
+
+A checkpoint is one ``torch.save`` dict::
+
+    {"format_version": 1, "learner": DoubleDQN.state_dict() (both nets, Adam, updates),
+     "counters": {"env_steps", "updates", "episodes", "stage", "stage_steps", ...},
+     "epsilon": float, "rng": capture_rng(...), "config": run args, "model_config": ModelConfig}
+
+Writes are atomic: the data goes to ``<path>.tmp`` in the same folder, is flushed and fsynced,
+the previous file is kept as ``<path>.prev`` (a hard link, so ``<path>`` never disappears), and
+``os.replace`` moves the new file into place. A kill at any moment leaves ``<path>`` either the
+old or the new complete file.
+
+The replay buffer goes to a separate ``.npz`` (``save_replay``), written the same way. It holds
+the filled part of the buffer only, so it costs about what the buffer holds in memory:
+~21.2 KB per stored transition, i.e. ~2.1 GB (2,121 MB) per 100k transitions with
+MAX_VISIBLE = 16 (see ``agent.replay``), and takes a few seconds per GB to write. Runs that can
+live without it pass ``--save-replay false``: a resumed run then refills the buffer first.
+
+Loading refuses (``CheckpointError``, naming the file and what is wrong) a file that is
+truncated, garbage, not a checkpoint dict, of another format version, or made for another
+model (name, encoder, num_objects, vocab_size, ...).
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import random
+import zipfile
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+import numpy as np
+import torch
+
+FORMAT_VERSION = 1
+REPLAY_FORMAT_VERSION = 1
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint or replay file that cannot be used; the message names the file."""
+
+
+# --------------------------------------------------------------------- atomic io
+def _fsync_dir(folder: Path) -> None:
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def atomic_write(path: str | os.PathLike, write: Callable[[Any], None], keep_prev: bool = True) -> Path:
+    """Write a file atomically: ``write(fileobj)`` fills ``<path>.tmp``, which is fsynced and
+    then moved onto ``path``; the old ``path`` survives as ``<path>.prev``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        with open(tmp, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        if keep_prev and path.exists():
+            prev = path.with_name(path.name + ".prev")
+            prev_tmp = path.with_name(path.name + ".prev.tmp")
+            prev_tmp.unlink(missing_ok=True)
+            try:
+                os.link(path, prev_tmp)
+            except OSError:  # no hard links on this file system: copy
+                import shutil
+
+                shutil.copyfile(path, prev_tmp)
+            os.replace(prev_tmp, prev)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    _fsync_dir(path.parent)
+    return path
+
+
+# -------------------------------------------------------------------------- rng
+def capture_rng(np_rng: np.random.Generator | None = None) -> dict[str, Any]:
+    """Every RNG state the run uses: python ``random``, a numpy Generator, torch (CPU and CUDA)."""
+    state: dict[str, Any] = {"python": random.getstate(), "torch": torch.get_rng_state()}
+    if np_rng is not None:
+        state["numpy"] = np_rng.bit_generator.state
+    if torch.cuda.is_available():
+        state["torch_cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def restore_rng(state: Mapping[str, Any], np_rng: np.random.Generator | None = None) -> None:
+    random.setstate(_to_tuple(state["python"]))
+    torch.set_rng_state(state["torch"])
+    if np_rng is not None and "numpy" in state:
+        np_rng.bit_generator.state = state["numpy"]
+    if "torch_cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["torch_cuda"])
+
+
+def _to_tuple(x):
+    return tuple(_to_tuple(v) for v in x) if isinstance(x, (list, tuple)) else x
+
+
+# ------------------------------------------------------------------- checkpoint
+def save_checkpoint(path: str | os.PathLike, payload: Mapping[str, Any]) -> Path:
+    """Atomically ``torch.save`` ``payload`` (plus the format version) to ``path``."""
+    data = dict(payload)
+    data["format_version"] = FORMAT_VERSION
+    return atomic_write(path, lambda f: torch.save(data, f))
+
+
+def load_checkpoint(path: str | os.PathLike, expect: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Load and validate a checkpoint. ``expect`` maps ``model_config`` fields (e.g. ``name``,
+    ``num_objects``, ``vocab_size``, ``encoder``) to the values this run needs."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {path}: no such file")
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except (pickle.UnpicklingError, EOFError, RuntimeError, zipfile.BadZipFile, ValueError, OSError) as e:
+        raise CheckpointError(f"checkpoint {path} is corrupt or truncated: {type(e).__name__}: {e}") from e
+    if not isinstance(data, dict):
+        raise CheckpointError(f"checkpoint {path} holds a {type(data).__name__}, not a checkpoint dict")
+    missing = [k for k in ("format_version", "learner", "counters", "model_config", "rng", "config") if k not in data]
+    if missing:
+        raise CheckpointError(f"checkpoint {path} lacks {', '.join(missing)}: not a training checkpoint")
+    if data["format_version"] != FORMAT_VERSION:
+        raise CheckpointError(
+            f"checkpoint {path} has format version {data['format_version']!r}, this code reads {FORMAT_VERSION}"
+        )
+    check_model_config(data, expect, path)
+    return data
+
+
+def check_model_config(data: Mapping[str, Any], expect: Mapping[str, Any] | None, path: str | os.PathLike) -> None:
+    """Raise ``CheckpointError`` unless the checkpoint's model_config has the ``expect``ed values."""
+    mismatched = [
+        f"{k}: file has {data['model_config'].get(k)!r}, expected {v!r}"
+        for k, v in (expect or {}).items()
+        if data["model_config"].get(k) != v
+    ]
+    if mismatched:
+        raise CheckpointError(f"checkpoint {path} does not match this run: " + "; ".join(mismatched))
+
+
+# ----------------------------------------------------------------------- replay
+def save_replay(path: str | os.PathLike, buffer, pending_obs: Mapping[str, np.ndarray] | None = None,
+                meta: Mapping[str, int] | None = None) -> Path:
+    """Atomically write the buffer's content (``ReplayBuffer.state_arrays``) as an uncompressed
+    ``.npz``. ``pending_obs`` are the observations the envs returned last (not yet stored):
+    a resumed run starts fresh episodes, so ``load_replay`` cuts the streams there (the last
+    transitions become truncated ones that bootstrap from these observations). ``meta`` (ints,
+    e.g. ``env_steps``) lets the loader check that the file belongs to the checkpoint."""
+    arrays = dict(buffer.state_arrays())
+    arrays["replay_format_version"] = np.asarray(REPLAY_FORMAT_VERSION)
+    for k, v in (meta or {}).items():
+        arrays[f"meta_{k}"] = np.asarray(v)
+    for k, v in (pending_obs or {}).items():
+        arrays[f"pending_{k}"] = np.asarray(v)
+    return atomic_write(path, lambda f: np.savez(f, **arrays))
+
+
+def load_replay(path: str | os.PathLike, buffer, expect_meta: Mapping[str, int] | None = None) -> None:
+    """Fill ``buffer`` from a file written by ``save_replay`` (then cut its streams)."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"replay file {path}: no such file")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            version = int(data["replay_format_version"])
+            if version != REPLAY_FORMAT_VERSION:
+                raise CheckpointError(f"replay file {path} has format version {version}, this code reads {REPLAY_FORMAT_VERSION}")
+            for k, v in (expect_meta or {}).items():
+                if f"meta_{k}" not in data or int(data[f"meta_{k}"]) != v:
+                    got = int(data[f"meta_{k}"]) if f"meta_{k}" in data else None
+                    raise CheckpointError(f"replay file {path} has {k}={got}, expected {v}")
+            buffer.load_state_arrays(data)
+            pending = {k[len("pending_"):]: data[k] for k in data.files if k.startswith("pending_")}
+    except CheckpointError:
+        raise
+    except (KeyError, ValueError, OSError, EOFError, zipfile.BadZipFile, pickle.UnpicklingError) as e:
+        buffer.clear()
+        raise CheckpointError(f"replay file {path} is corrupt or does not fit this buffer: {type(e).__name__}: {e}") from e
+    if pending:
+        buffer.cut(pending)

@@ -1,0 +1,175 @@
+"""Double DQN learner (van Hasselt, Guez and Silver 2016) for the kitchen Q-networks.
+
+Target of a sampled n-step transition (s, a, G, s', d) with d = gamma^m, or 0 if the episode
+terminated inside the window:
+
+    a* = argmax_{a' valid in s'} Q_online(s', a')         (online net selects ...)
+    y  = G + d * Q_target(s', a*)                          (... the target net evaluates)
+
+"valid" is the interaction mask of s' (navigation always, interactions only on the object ids
+in s'["objects"]), so the target never bootstraps from an action the agent cannot take. The
+loss is the Huber loss between Q_online(s, a) and y; gradients are clipped by global norm and
+the target net follows the online net by a hard copy every ``target_update_period`` updates
+(``tau = 1``) or by Polyak averaging every update (``tau < 1``).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from agent.models import ModelConfig, build_model, interaction_mask
+
+OBS_FIELDS = ("rgb", "tokens", "objects", "subgoals_done")
+
+
+def linear_schedule(start: float, end: float, duration: int, t: int) -> float:
+    """Linear annealing from ``start`` to ``end`` over ``duration`` steps, then ``end``."""
+    if duration <= 0:
+        return end
+    frac = min(max(t / duration, 0.0), 1.0)
+    return start + frac * (end - start)
+
+
+def make_adam(params, lr: float, eps: float = 1.5e-4) -> torch.optim.Adam:
+    """Adam with the fused kernel where this torch build offers it (much faster on CPU)."""
+    params = list(params)
+    try:
+        return torch.optim.Adam(params, lr=lr, eps=eps, fused=True)
+    except (RuntimeError, TypeError, ValueError):
+        return torch.optim.Adam(params, lr=lr, eps=eps)
+
+
+def _inputs(obs: Mapping[str, torch.Tensor]) -> tuple[torch.Tensor, ...]:
+    return tuple(obs[k] for k in OBS_FIELDS)
+
+
+class DoubleDQN:
+    """Online and target Q-networks, their optimiser and the Double-DQN update.
+
+    Args:
+        cfg: the network's ``ModelConfig`` (both nets are ``build_model(cfg)``).
+        lr, adam_eps: Adam hyper-parameters.
+        max_grad_norm: global gradient-norm clip (``<= 0`` or ``inf`` disables clipping).
+        target_update_period: updates between hard target copies (used when ``tau == 1``).
+        tau: Polyak coefficient; ``1.0`` means hard copies.
+        device: torch device of both nets.
+    """
+
+    def __init__(
+        self,
+        cfg: ModelConfig,
+        lr: float = 1e-4,
+        adam_eps: float = 1.5e-4,
+        max_grad_norm: float = 10.0,
+        target_update_period: int = 1000,
+        tau: float = 1.0,
+        device: torch.device | str = "cpu",
+    ):
+        if not 0.0 < tau <= 1.0:
+            raise ValueError(f"tau must be in (0, 1], got {tau}")
+        self.cfg = cfg
+        self.device = torch.device(device)
+        self.max_grad_norm = float(max_grad_norm)
+        self.target_update_period = int(target_update_period)
+        self.tau = float(tau)
+        self.online: nn.Module = build_model(cfg).to(self.device, memory_format=torch.channels_last)
+        self.target: nn.Module = build_model(cfg).to(self.device, memory_format=torch.channels_last)
+        self.target.load_state_dict(self.online.state_dict())
+        self.target.requires_grad_(False)
+        self.optimizer = make_adam(self.online.parameters(), lr=lr, eps=adam_eps)
+        self.updates = 0
+
+    # ----------------------------------------------------------------- acting
+    @torch.no_grad()
+    def greedy(self, obs: Mapping[str, torch.Tensor]) -> torch.Tensor:
+        """argmax over valid actions of the online net, (B,) int64."""
+        q = self.online(*_inputs(obs)).q
+        q = q.masked_fill(~interaction_mask(obs["objects"], self.cfg.num_objects), float("-inf"))
+        return q.argmax(dim=1)
+
+    def act(self, obs: Mapping[str, torch.Tensor], epsilon: float, rng: np.random.Generator) -> np.ndarray:
+        """Epsilon-greedy over valid actions: with probability ``epsilon`` a uniformly random
+        valid action (navigation, or an interaction on a present object), else greedy. The
+        network only runs for the rows that act greedily."""
+        objects = obs["objects"]
+        batch = objects.shape[0]
+        explore = rng.random(batch) < epsilon
+        actions = np.empty(batch, np.int64)
+        if explore.any():
+            mask = interaction_mask(objects.cpu(), self.cfg.num_objects).numpy()
+            for i in np.flatnonzero(explore):
+                actions[i] = rng.choice(np.flatnonzero(mask[i]))
+        if not explore.all():
+            rows = np.flatnonzero(~explore)
+            sub = obs if len(rows) == batch else {k: v[torch.as_tensor(rows, device=v.device)] for k, v in obs.items()}
+            actions[rows] = self.greedy(sub).cpu().numpy()
+        return actions
+
+    # --------------------------------------------------------------- learning
+    @torch.no_grad()
+    def td_target(self, next_obs: Mapping[str, torch.Tensor], ret: torch.Tensor, discount: torch.Tensor) -> torch.Tensor:
+        """y = G + d * Q_target(s', argmax_{valid a'} Q_online(s', a'))."""
+        a_star = self.greedy(next_obs)
+        q_next = self.target(*_inputs(next_obs)).q.gather(1, a_star[:, None]).squeeze(1)
+        return ret + discount * q_next
+
+    def loss(self, batch: Mapping[str, Any]) -> tuple[torch.Tensor, torch.Tensor]:
+        """Huber TD loss of a batch and Q(s, a) of the taken actions."""
+        y = self.td_target(batch["next_obs"], batch["ret"], batch["discount"])
+        q = self.online(*_inputs(batch["obs"])).q.gather(1, batch["action"][:, None]).squeeze(1)
+        return F.smooth_l1_loss(q, y), q.detach()
+
+    def update(self, batch: Mapping[str, Any]) -> dict[str, float]:
+        """One gradient step on a batch (torch tensors, as from ``batch_to_torch``)."""
+        loss, q = self.loss(batch)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        params = [p for g in self.optimizer.param_groups for p in g["params"]]
+        clip = self.max_grad_norm if self.max_grad_norm > 0 else float("inf")
+        grad_norm = torch.nn.utils.clip_grad_norm_(params, clip, foreach=True)
+        self.optimizer.step()
+        self.updates += 1
+        self.sync_target()
+        return {"td_loss": float(loss.detach()), "q_mean": float(q.mean()), "grad_norm": float(grad_norm)}
+
+    @torch.no_grad()
+    def sync_target(self, force: bool = False) -> None:
+        online = list(self.online.parameters())
+        target = list(self.target.parameters())
+        if self.tau < 1.0 and not force:
+            torch._foreach_lerp_(target, online, self.tau)
+        elif force or self.updates % self.target_update_period == 0:
+            torch._foreach_copy_(target, online)
+        for bt, bo in zip(self.target.buffers(), self.online.buffers()):
+            bt.copy_(bo)
+
+    # ------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "online": self.online.state_dict(),
+            "target": self.target.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "updates": self.updates,
+        }
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        self.online.load_state_dict(state["online"])
+        self.target.load_state_dict(state["target"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.updates = int(state["updates"])
+
+
+def batch_to_torch(batch: Mapping[str, Any], device: torch.device | str = "cpu") -> dict[str, Any]:
+    """A replay sample (numpy) -> torch tensors on ``device``; nested obs dicts included."""
+    out: dict[str, Any] = {}
+    for k, v in batch.items():
+        if isinstance(v, Mapping):
+            out[k] = batch_to_torch(v, device)
+        else:
+            out[k] = torch.as_tensor(v).to(device, non_blocking=True)
+    return out

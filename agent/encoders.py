@@ -1,0 +1,84 @@
+"""Image encoders for the kitchen agent (uint8 RGB 84x84 -> feature vector).
+
+Two conv stacks are offered, both ending in a 7x7 map for an 84x84 input:
+
+* ``"nature"``: the Nature-DQN stack (32 8x8/4, 64 4x4/2, 64 3x3/1) followed by
+  Linear -> ``features`` (512 in the paper) + ReLU. With 512 features it has
+  about 1.68M parameters, the size quoted in the paper.
+* ``"small"``: a CPU-friendly stack of the same shape with 16/32/32 channels
+  (about 3x fewer multiply-adds), followed by Linear -> ``features`` + ReLU.
+
+Images are converted to float in [0, 1] and fed in channels_last (NHWC)
+memory layout, which is what a permuted (B, H, W, 3) tensor already is, so the
+conversion costs no copy; conv weights are kept channels_last as well.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+__all__ = ["ENCODERS", "ConvEncoder", "build_encoder"]
+
+# name -> ((out_channels, kernel, stride), ...)
+_STACKS = {
+    "nature": ((32, 8, 4), (64, 4, 2), (64, 3, 1)),
+    "small": ((16, 8, 4), (32, 4, 2), (32, 3, 1)),
+}
+ENCODERS = tuple(_STACKS)
+
+IMAGE_SIZE = 84
+
+
+def _out_size(size: int, stack) -> int:
+    for _, k, s in stack:
+        size = (size - k) // s + 1
+    return size
+
+
+class ConvEncoder(nn.Module):
+    """f_CNN: e_obs = ReLU(Linear(flatten(conv(obs)))), obs uint8 (B, 84, 84, 3)."""
+
+    def __init__(self, stack, features: int, in_channels: int = 3, image_size: int = IMAGE_SIZE):
+        super().__init__()
+        layers: list[nn.Module] = []
+        c = in_channels
+        for out_c, k, s in stack:
+            layers += [nn.Conv2d(c, out_c, kernel_size=k, stride=s), nn.ReLU(inplace=True)]
+            c = out_c
+        self.conv = nn.Sequential(*layers)
+        self.out_channels = c
+        self.map_size = _out_size(image_size, stack)
+        self.flat_dim = c * self.map_size * self.map_size
+        self.fc = nn.Linear(self.flat_dim, features)
+        self.features = features
+        self.conv.to(memory_format=torch.channels_last)
+
+    @staticmethod
+    def preprocess(rgb: torch.Tensor) -> torch.Tensor:
+        """uint8 (B, H, W, 3) -> float (B, 3, H, W) in [0, 1], channels_last layout."""
+        x = rgb.permute(0, 3, 1, 2).to(torch.float32).mul_(1.0 / 255.0)
+        return x.contiguous(memory_format=torch.channels_last)
+
+    def conv_map(self, rgb: torch.Tensor) -> torch.Tensor:
+        """Last conv feature map (B, C, h, w) after ReLU."""
+        return self.conv(self.preprocess(rgb))
+
+    def project(self, fmap: torch.Tensor) -> torch.Tensor:
+        """Feature map (B, C, h, w) -> e_obs (B, features).
+
+        The map is flattened in (h, w, C) order, which is a free view of a
+        channels_last tensor; the order is only a fixed permutation of the
+        Linear layer's inputs.
+        """
+        flat = fmap.permute(0, 2, 3, 1).reshape(fmap.shape[0], -1)
+        return torch.relu(self.fc(flat))
+
+    def forward(self, rgb: torch.Tensor) -> torch.Tensor:
+        return self.project(self.conv_map(rgb))
+
+
+def build_encoder(name: str, features: int) -> ConvEncoder:
+    if name not in _STACKS:
+        raise ValueError(f"unknown encoder {name!r}; valid: {', '.join(ENCODERS)}")
+    return ConvEncoder(_STACKS[name], features)

@@ -1,0 +1,297 @@
+"""Q-networks of the kitchen agent: the attention model of the seed paper, its
+ablations, and the two baselines.
+
+Action layout (shared with the env): indices 0..7 are navigation; index
+``8 + b*N + (o-1)`` is interaction ``b`` (0..6) on object id ``o`` (1..N).
+
+Models (``ModelConfig.name``):
+
+* ``"ours"``: text subgoal attention (Eq. 1-2) -> cross-modal object attention
+  (Eq. 3-4) -> Q_nav (Eq. 5) and the additive Q_int^add (Eq. 7), joined by Eq. 8.
+* ``"no_cross_modal"``: as ``"ours"`` without v_sg (ablation (a) of Table 3).
+* ``"full"``: as ``"ours"`` but with the atomic Q_int^full (Eq. 6) (ablation (b)).
+* ``"rnn"``, ``"gated_attention"``: the baselines (a fixed instruction encoding).
+
+Every model's ``forward(rgb, tokens, objects, subgoals_done)`` returns a
+``ModelOutput``; Q-values of interactions on objects absent from ``objects`` are
+set to ``MASKED_Q``. Instructions are 0-padded at the end (``PAD = 0``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple, Optional
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from .encoders import ENCODERS, ConvEncoder, build_encoder
+
+__all__ = [
+    "MASKED_Q",
+    "NUM_NAV",
+    "NUM_INTERACTIONS",
+    "MODEL_NAMES",
+    "ENCODERS",
+    "ModelConfig",
+    "ModelOutput",
+    "interaction_mask",
+    "build_model",
+    "count_parameters",
+    "AttentionQNet",
+    "RNNQNet",
+    "GatedAttentionQNet",
+]
+
+MASKED_Q: float = -1e8
+NUM_NAV: int = 8
+NUM_INTERACTIONS: int = 7
+MODEL_NAMES = ("ours", "no_cross_modal", "full", "rnn", "gated_attention")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Hyper-parameters of a Q-network (paper defaults: sizes 32, MLP 256, CNN 512)."""
+
+    name: str
+    num_objects: int
+    vocab_size: int
+    embed_dim: int = 32
+    hidden: int = 256
+    cnn_features: int = 512
+    encoder: str = "nature"
+    max_subgoals: int = 4
+
+    def __post_init__(self):
+        if self.name not in MODEL_NAMES:
+            raise ValueError(f"unknown model name {self.name!r}; valid: {', '.join(MODEL_NAMES)}")
+        if self.encoder not in ENCODERS:
+            raise ValueError(f"unknown encoder {self.encoder!r}; valid: {', '.join(ENCODERS)}")
+        for field in ("num_objects", "vocab_size", "embed_dim", "hidden", "cnn_features"):
+            if int(getattr(self, field)) < 1:
+                raise ValueError(f"{field} must be >= 1, got {getattr(self, field)!r}")
+        if self.max_subgoals < 0:
+            raise ValueError(f"max_subgoals must be >= 0, got {self.max_subgoals!r}")
+
+    @property
+    def num_actions(self) -> int:
+        return NUM_NAV + NUM_INTERACTIONS * self.num_objects
+
+
+class ModelOutput(NamedTuple):
+    q: torch.Tensor  # (B, 8 + 7N), MASKED_Q on invalid interactions
+    text_attention: Optional[torch.Tensor]  # (B, L) or None
+    object_attention: Optional[torch.Tensor]  # (B, K+1) or None; last column = no-object
+
+
+def interaction_mask(objects: torch.Tensor, num_objects: int) -> torch.Tensor:
+    """Valid actions (B, 8 + 7N): navigation always; (b, o) iff id o is in ``objects`` (0 = padding)."""
+    objects = objects.long()
+    b = objects.shape[0]
+    present = torch.zeros(b, num_objects + 1, dtype=torch.bool, device=objects.device)
+    present.scatter_(1, objects, True)
+    obj_ok = present[:, 1:]  # (B, N); column 0 (padding) dropped
+    nav = torch.ones(b, NUM_NAV, dtype=torch.bool, device=objects.device)
+    return torch.cat([nav, obj_ok.repeat(1, NUM_INTERACTIONS)], dim=1)
+
+
+def count_parameters(model: nn.Module, trainable_only: bool = True) -> int:
+    return sum(p.numel() for p in model.parameters() if p.requires_grad or not trainable_only)
+
+
+def _mlp(inp: int, hidden: int, out: int) -> nn.Sequential:
+    """Single-hidden-layer MLP with ReLU (the paper's f_nav / f_int)."""
+    return nn.Sequential(nn.Linear(inp, hidden), nn.ReLU(inplace=True), nn.Linear(hidden, out))
+
+
+def _masked_softmax(logits: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """Softmax over the last dim; invalid entries get exactly 0 (each row has a valid entry)."""
+    return torch.softmax(logits.masked_fill(~valid, float("-inf")), dim=-1)
+
+
+def _apply_mask(q: torch.Tensor, objects: torch.Tensor, num_objects: int) -> torch.Tensor:
+    return q.masked_fill(~interaction_mask(objects, num_objects), MASKED_Q)
+
+
+class InstructionEncoder(nn.Module):
+    """Token embeddings E -> GRU -> contextual token states H (and the final state).
+
+    Instructions are 0-padded at the end, so a unidirectional GRU's states at real
+    tokens do not depend on padding; the sequence is trimmed to the longest
+    instruction of the batch and the final state is read at each row's last token.
+    """
+
+    def __init__(self, vocab_size: int, embed_dim: int):
+        super().__init__()
+        self.embedding = nn.Embedding(vocab_size, embed_dim, padding_idx=0)
+        self.gru = nn.GRU(embed_dim, embed_dim, batch_first=True)
+
+    def forward(self, tokens: torch.Tensor):
+        """tokens (B, L) -> H (B, L', D), valid (B, L') bool, final (B, D); L' = max length."""
+        tokens = tokens.long()
+        lengths = (tokens != 0).sum(dim=1).clamp_(min=1)
+        lmax = int(lengths.max())
+        tokens = tokens[:, :lmax]
+        h, _ = self.gru(self.embedding(tokens))
+        valid = torch.arange(lmax, device=tokens.device)[None, :] < lengths[:, None]
+        final = h[torch.arange(h.shape[0], device=h.device), lengths - 1]
+        return h, valid, final
+
+
+class SubgoalAttention(nn.Module):
+    """Text subgoal t_sg = Attention(query = N_sg^e, keys = values = H) (Eq. 1-2)."""
+
+    def __init__(self, dim: int):
+        super().__init__()
+        self.q = nn.Linear(dim, dim, bias=False)
+        self.k = nn.Linear(dim, dim, bias=False)
+        self.v = nn.Linear(dim, dim, bias=False)
+
+    def forward(self, s: torch.Tensor, h: torch.Tensor, valid: torch.Tensor):
+        """s (B, D), h (B, L, D), valid (B, L) -> t_sg (B, D), weights (B, L)."""
+        logits = torch.einsum("bd,bld->bl", self.q(s), self.k(h))
+        w = _masked_softmax(logits, valid)
+        return torch.einsum("bl,bld->bd", w, self.v(h)), w
+
+
+class CrossModalAttention(nn.Module):
+    """Object subgoal v_sg = Attention(query = t_sg, keys = values = O_e + [o_e^no-obj]) (Eq. 3-4)."""
+
+    def __init__(self, dim: int):
+        super().__init__()
+        self.no_object = nn.Parameter(torch.randn(dim))
+        self.q = nn.Linear(dim, dim, bias=False)
+        self.k = nn.Linear(dim, dim, bias=False)
+        self.v = nn.Linear(dim, dim, bias=False)
+
+    def forward(self, t_sg: torch.Tensor, obj_emb: torch.Tensor, obj_valid: torch.Tensor):
+        """t_sg (B, D), obj_emb (B, K, D), obj_valid (B, K) -> v_sg (B, D), weights (B, K+1)."""
+        b = obj_emb.shape[0]
+        o = torch.cat([obj_emb, self.no_object.expand(b, 1, -1)], dim=1)
+        valid = torch.cat([obj_valid, obj_valid.new_ones(b, 1)], dim=1)
+        logits = torch.einsum("bd,bkd->bk", self.q(t_sg), self.k(o))
+        w = _masked_softmax(logits, valid)
+        return torch.einsum("bk,bkd->bd", w, self.v(o)), w
+
+
+class AttentionQNet(nn.Module):
+    """Attention Q-network: Q(s, a) per Eq. 8 from Q_nav (Eq. 5) and Q_int^add (Eq. 7) or Q_int^full (Eq. 6).
+
+    ``additive``: Q_int^add(b, o) = f_int^a(b | e_obs, t_sg, v_sg) + f_int^o(o | t_sg), where
+    f_int^o(o | t_sg) = MLP(t_sg) . E_obj[o] scores each object through the same object
+    embedding table used by the cross-modal attention. Otherwise Q_int^full = f_int(...)
+    with 7N atomic outputs. ``cross_modal=False`` drops v_sg from the MLP inputs.
+    """
+
+    def __init__(self, cfg: ModelConfig, additive: bool = True, cross_modal: bool = True):
+        super().__init__()
+        self.cfg = cfg
+        self.additive = additive
+        self.cross_modal = cross_modal
+        d, n = cfg.embed_dim, cfg.num_objects
+        self.encoder: ConvEncoder = build_encoder(cfg.encoder, cfg.cnn_features)
+        self.text = InstructionEncoder(cfg.vocab_size, d)
+        self.subgoal_embedding = nn.Embedding(cfg.max_subgoals + 1, d)
+        self.subgoal_attention = SubgoalAttention(d)
+        self.object_embedding = nn.Embedding(n + 1, d, padding_idx=0)
+        self.cross_attention = CrossModalAttention(d) if cross_modal else None
+        ctx = cfg.cnn_features + d + (d if cross_modal else 0)
+        self.f_nav = _mlp(ctx, cfg.hidden, NUM_NAV)
+        if additive:
+            self.f_int_a = _mlp(ctx, cfg.hidden, NUM_INTERACTIONS)
+            self.f_int_o = _mlp(d, cfg.hidden, d)
+        else:
+            self.f_int = _mlp(ctx, cfg.hidden, NUM_INTERACTIONS * n)
+
+    def forward(self, rgb, tokens, objects, subgoals_done) -> ModelOutput:
+        n = self.cfg.num_objects
+        objects = objects.long()
+        e_obs = self.encoder(rgb)
+        h, tok_valid, _ = self.text(tokens)
+        n_sg = subgoals_done.long().clamp(0, self.cfg.max_subgoals)
+        t_sg, w_text = self.subgoal_attention(self.subgoal_embedding(n_sg), h, tok_valid)
+        w_obj = None
+        if self.cross_modal:
+            v_sg, w_obj = self.cross_attention(t_sg, self.object_embedding(objects), objects != 0)
+            ctx = torch.cat([e_obs, t_sg, v_sg], dim=1)
+        else:
+            ctx = torch.cat([e_obs, t_sg], dim=1)
+        q_nav = self.f_nav(ctx)
+        if self.additive:
+            a_score = self.f_int_a(ctx)  # (B, 7)
+            o_score = self.f_int_o(t_sg) @ self.object_embedding.weight[1:].t()  # (B, N)
+            q_int = (a_score[:, :, None] + o_score[:, None, :]).reshape(-1, NUM_INTERACTIONS * n)
+        else:
+            q_int = self.f_int(ctx)
+        q = _apply_mask(torch.cat([q_nav, q_int], dim=1), objects, n)
+        w_text = F.pad(w_text, (0, tokens.shape[1] - w_text.shape[1]))
+        return ModelOutput(q, w_text, w_obj)
+
+
+class RNNQNet(nn.Module):
+    """RNN baseline: Q = MLP([e_obs, GRU(instruction), N_sg^e]) with atomic outputs for all 8 + 7N actions.
+
+    The instruction has one fixed encoding (the GRU's final state) for the whole
+    episode. Like the attention models, it also sees the N_sg embedding, so the
+    comparison isolates how the instruction is used.
+    """
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.cfg = cfg
+        d = cfg.embed_dim
+        self.encoder: ConvEncoder = build_encoder(cfg.encoder, cfg.cnn_features)
+        self.text = InstructionEncoder(cfg.vocab_size, d)
+        self.subgoal_embedding = nn.Embedding(cfg.max_subgoals + 1, d)
+        self.head = _mlp(cfg.cnn_features + 2 * d, cfg.hidden, cfg.num_actions)
+
+    def forward(self, rgb, tokens, objects, subgoals_done) -> ModelOutput:
+        e_obs = self.encoder(rgb)
+        _, _, instr = self.text(tokens)
+        s = self.subgoal_embedding(subgoals_done.long().clamp(0, self.cfg.max_subgoals))
+        q = self.head(torch.cat([e_obs, instr, s], dim=1))
+        return ModelOutput(_apply_mask(q, objects, self.cfg.num_objects), None, None)
+
+
+class GatedAttentionQNet(nn.Module):
+    """Gated-Attention baseline (Chaplot et al. 2018): conv map * sigmoid(W GRU(instruction)) per channel -> MLP.
+
+    The gated map is flattened -> Linear(cnn_features) -> ReLU, concatenated with the
+    N_sg embedding (as for every model, so the comparison isolates how the
+    instruction is used) and mapped by an MLP to all 8 + 7N atomic Q-values.
+    """
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.cfg = cfg
+        d = cfg.embed_dim
+        self.encoder: ConvEncoder = build_encoder(cfg.encoder, cfg.cnn_features)
+        self.text = InstructionEncoder(cfg.vocab_size, d)
+        self.gate = nn.Linear(d, self.encoder.out_channels)
+        self.subgoal_embedding = nn.Embedding(cfg.max_subgoals + 1, d)
+        self.head = _mlp(cfg.cnn_features + d, cfg.hidden, cfg.num_actions)
+
+    def forward(self, rgb, tokens, objects, subgoals_done) -> ModelOutput:
+        fmap = self.encoder.conv_map(rgb)
+        _, _, instr = self.text(tokens)
+        gate = torch.sigmoid(self.gate(instr))[:, :, None, None]
+        e = self.encoder.project(fmap * gate)
+        s = self.subgoal_embedding(subgoals_done.long().clamp(0, self.cfg.max_subgoals))
+        q = self.head(torch.cat([e, s], dim=1))
+        return ModelOutput(_apply_mask(q, objects, self.cfg.num_objects), None, None)
+
+
+def build_model(cfg: ModelConfig) -> nn.Module:
+    """Instantiate the Q-network named by ``cfg.name``."""
+    if cfg.name == "ours":
+        return AttentionQNet(cfg, additive=True, cross_modal=True)
+    if cfg.name == "no_cross_modal":
+        return AttentionQNet(cfg, additive=True, cross_modal=False)
+    if cfg.name == "full":
+        return AttentionQNet(cfg, additive=False, cross_modal=True)
+    if cfg.name == "rnn":
+        return RNNQNet(cfg)
+    if cfg.name == "gated_attention":
+        return GatedAttentionQNet(cfg)
+    raise ValueError(f"unknown model name {cfg.name!r}; valid: {', '.join(MODEL_NAMES)}")

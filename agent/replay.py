@@ -1,0 +1,285 @@
+"""Replay buffer for vectorised collection that stores every frame once.
+
+Layout. The capacity is split into one ring ("segment") per env of the vector env; slot
+``env * segment + pos`` holds one observation of that env's stream together with what happened
+when acting from it: the action, the reward, and the terminated/truncated flags of that step.
+The next observation of a transition is simply the next slot of the same ring, so every
+84x84x3 frame is stored exactly once (no next-obs copy); the env index of a slot is
+``slot // segment``. Instructions repeat, so each distinct token row is stored once in a small
+table and a slot keeps an int32 index into it.
+
+Gymnasium 1.x next-step autoreset. After a step that ends an episode, the vector env returns
+the episode's last observation; the following ``step`` call ignores that env's action, resets
+it and returns the first observation of the next episode (reward 0, flags False). The buffer
+sees this as a slot whose predecessor was done: it stores the last observation there (it is the
+bootstrap target of a truncated episode) but marks the slot ``valid=False``, so no transition
+ever starts from it, and an n-step return always stops at the first done flag, so none ever
+crosses an episode boundary. ``cut(next_obs)`` ends all streams at once (a curriculum stage
+switch, a checkpoint that will be resumed with freshly reset envs): the last transition of each
+stream becomes truncated and ``next_obs`` is stored as its bootstrap observation.
+
+n-step returns are computed at sample time: G = sum_{k<m} gamma^k r_{t+k}, where m = n, or
+fewer when an episode ends first; discount = gamma^m, or 0 if the episode terminated (a
+truncated episode bootstraps from its last observation). A sampled transition needs its whole
+window stored, so the newest few steps of each stream become sampleable a little later.
+
+Memory (``bytes_per_100k``, measured with MAX_VISIBLE = K objects): 100k transitions take
+100_000 * (21_168 rgb + 2K objects + 4 token index + 1 subgoals + 4 action + 4 reward + 3 flags)
+bytes; for K = 16 that is 2_121_600_000 B = 2.12 GB (1.98 GiB), 99.8 % of it the frames.
+Arrays are allocated with np.zeros, so pages are only committed as the buffer fills.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+RGB_SHAPE = (84, 84, 3)
+OBS_KEYS = ("rgb", "tokens", "objects", "subgoals_done")
+
+
+class ReplayBuffer:
+    """Per-env ring buffers of single observations; see the module docstring.
+
+    Args:
+        capacity: total number of stored observations (split evenly over the envs).
+        num_envs: number of parallel streams (the vector env's ``num_envs``).
+        max_objects: length K of ``obs["objects"]``.
+        max_tokens: length L of an encoded instruction.
+        n_step: length of the n-step return (>= 1).
+        gamma: discount factor.
+        rgb_shape: shape of one frame.
+    """
+
+    def __init__(
+        self,
+        capacity: int,
+        num_envs: int,
+        max_objects: int,
+        max_tokens: int,
+        n_step: int = 1,
+        gamma: float = 0.99,
+        rgb_shape: tuple[int, ...] = RGB_SHAPE,
+    ):
+        if n_step < 1:
+            raise ValueError(f"n_step must be >= 1, got {n_step}")
+        if capacity // num_envs < n_step + 2:
+            raise ValueError(f"capacity {capacity} too small for {num_envs} envs and n_step {n_step}")
+        self.num_envs = int(num_envs)
+        self.segment = int(capacity) // self.num_envs
+        self.capacity = self.segment * self.num_envs
+        self.max_objects = int(max_objects)
+        self.max_tokens = int(max_tokens)
+        self.n_step = int(n_step)
+        self.gamma = float(gamma)
+        self.rgb_shape = tuple(rgb_shape)
+        c = self.capacity
+        self.rgb = np.zeros((c, *self.rgb_shape), np.uint8)
+        self.objects = np.zeros((c, self.max_objects), np.int16)
+        self.token_index = np.zeros(c, np.int32)
+        self.subgoals = np.zeros(c, np.uint8)
+        self.action = np.zeros(c, np.int32)
+        self.reward = np.zeros(c, np.float32)
+        self.terminated = np.zeros(c, np.bool_)
+        self.truncated = np.zeros(c, np.bool_)
+        # False where no transition may start: the ignored step of an autoreset, a cut.
+        self.valid = np.zeros(c, np.bool_)
+        self.pos = np.zeros(self.num_envs, np.int64)  # next write position in each ring
+        self.count = np.zeros(self.num_envs, np.int64)  # stored slots in each ring
+        self.prev_done = np.zeros(self.num_envs, np.bool_)
+        self.token_table = np.zeros((0, self.max_tokens), np.int64)
+        self._token_ids: dict[bytes, int] = {}
+
+    # ------------------------------------------------------------------ writing
+    def __len__(self) -> int:
+        return int(self.count.sum())
+
+    def _token_rows(self, tokens: np.ndarray) -> np.ndarray:
+        tokens = np.asarray(tokens, np.int64).reshape(-1, self.max_tokens)
+        out = np.empty(len(tokens), np.int32)
+        new = []
+        for i, row in enumerate(tokens):
+            key = row.tobytes()
+            idx = self._token_ids.get(key)
+            if idx is None:
+                idx = len(self._token_ids)
+                self._token_ids[key] = idx
+                new.append(row)
+            out[i] = idx
+        if new:
+            self.token_table = np.concatenate([self.token_table, np.stack(new)])
+        return out
+
+    def _write(self, envs, rgb, tokens, objects, subgoals, action, reward, terminated, truncated, valid):
+        slots = envs * self.segment + self.pos[envs]
+        self.rgb[slots] = rgb
+        self.objects[slots] = objects
+        self.token_index[slots] = self._token_rows(tokens)
+        self.subgoals[slots] = subgoals
+        self.action[slots] = action
+        self.reward[slots] = reward
+        self.terminated[slots] = terminated
+        self.truncated[slots] = truncated
+        self.valid[slots] = valid
+        self.pos[envs] = (self.pos[envs] + 1) % self.segment
+        self.count[envs] = np.minimum(self.count[envs] + 1, self.segment)
+
+    def add(self, obs: dict[str, np.ndarray], action, reward, terminated, truncated) -> None:
+        """Store one vector step: ``obs`` (batched model inputs, see ``agent.obs``) is the
+        observation acted on, and ``action, reward, terminated, truncated`` are the step's
+        (all with leading dim num_envs). The slot after a done is recognised as the ignored
+        autoreset step and never starts a transition."""
+        envs = np.arange(self.num_envs)
+        terminated = np.asarray(terminated, np.bool_)
+        truncated = np.asarray(truncated, np.bool_)
+        self._write(
+            envs, obs["rgb"], obs["tokens"], obs["objects"], obs["subgoals_done"],
+            action, reward, terminated, truncated, ~self.prev_done,
+        )
+        self.prev_done = terminated | truncated
+
+    def cut(self, next_obs: dict[str, np.ndarray]) -> None:
+        """End every stream here: the last stored transition of each env is treated as
+        truncated and ``next_obs`` (the observation its step returned) becomes its bootstrap
+        observation. Call before the envs are replaced or reset outside the normal flow."""
+        envs = np.flatnonzero(self.count > 0)
+        if len(envs) == 0:
+            return
+        last = envs * self.segment + (self.pos[envs] - 1) % self.segment
+        self.truncated[last] |= self.valid[last] & ~self.terminated[last]
+        z = np.zeros(len(envs))
+        self._write(
+            envs, next_obs["rgb"][envs], np.asarray(next_obs["tokens"])[envs],
+            np.asarray(next_obs["objects"])[envs], np.asarray(next_obs["subgoals_done"])[envs],
+            z.astype(np.int32), z.astype(np.float32), False, False, False,
+        )
+        self.prev_done[:] = False
+
+    def clear(self) -> None:
+        self.pos[:] = 0
+        self.count[:] = 0
+        self.prev_done[:] = False
+        self.valid[:] = False
+
+    # ----------------------------------------------------------------- sampling
+    def _candidates(self, size: int, rng: np.random.Generator):
+        """Uniform over stored slots: (env, offset from the oldest slot, slot)."""
+        total = int(self.count.sum())
+        flat = rng.integers(0, total, size=size)
+        bounds = np.cumsum(self.count)
+        env = np.searchsorted(bounds, flat, side="right")
+        offset = flat - (bounds[env] - self.count[env])
+        oldest = (self.pos[env] - self.count[env]) % self.segment
+        return env, offset, oldest
+
+    def _slot(self, env, oldest, offset):
+        return env * self.segment + (oldest + offset) % self.segment
+
+    def _nstep(self, env, offset, oldest):
+        """n-step return, steps used and 'terminated' for candidate starts; ``ok`` is False
+        for a start that may not be sampled (invalid slot or window not yet stored)."""
+        count = self.count[env]
+        ok = self.valid[self._slot(env, oldest, offset)].copy()
+        ret = np.zeros(len(env), np.float64)
+        steps = np.zeros(len(env), np.int64)
+        term = np.zeros(len(env), np.bool_)
+        alive = ok.copy()
+        for k in range(self.n_step):
+            # The step from offset+k needs its next observation, offset+k+1, stored.
+            ok &= ~alive | (offset + k + 1 < count)
+            alive &= ok
+            s = self._slot(env, oldest, np.minimum(offset + k, count - 1))
+            ret += np.where(alive, self.gamma**k * self.reward[s], 0.0)
+            steps += alive
+            term |= alive & self.terminated[s]
+            alive &= ~(self.terminated[s] | self.truncated[s])
+        return ok, ret, steps, term
+
+    def _gather(self, slots: np.ndarray) -> dict[str, np.ndarray]:
+        return {
+            "rgb": self.rgb[slots],
+            "tokens": self.token_table[self.token_index[slots]],
+            "objects": self.objects[slots].astype(np.int64),
+            "subgoals_done": self.subgoals[slots].astype(np.int64),
+        }
+
+    def sample(self, batch_size: int, rng: np.random.Generator) -> dict[str, Any]:
+        """A batch of transitions, uniformly over valid starts: ``obs`` and ``next_obs``
+        (dicts of model inputs, next_obs n steps ahead or the episode's last observation),
+        ``action`` int64, ``ret`` float32 (n-step return), ``discount`` float32 (gamma^m, or 0
+        when the episode terminated within the window), ``steps`` int64 (m)."""
+        env_l, off_l, old_l, ret_l, steps_l, term_l = [], [], [], [], [], []
+        have, tries = 0, 0
+        while have < batch_size:
+            if len(self) == 0 or tries > 100:
+                raise RuntimeError(f"no sampleable transition in a buffer of {len(self)} slots")
+            tries += 1
+            env, offset, oldest = self._candidates(2 * batch_size, rng)
+            ok, ret, steps, term = self._nstep(env, offset, oldest)
+            for lst, arr in zip((env_l, off_l, old_l, ret_l, steps_l, term_l), (env, offset, oldest, ret, steps, term)):
+                lst.append(arr[ok])
+            have += int(ok.sum())
+        env, offset, oldest, ret, steps, term = (np.concatenate(x)[:batch_size] for x in (env_l, off_l, old_l, ret_l, steps_l, term_l))
+        start = self._slot(env, oldest, offset)
+        nxt = self._slot(env, oldest, offset + steps)
+        discount = np.where(term, 0.0, self.gamma ** steps.astype(np.float64))
+        return {
+            "obs": self._gather(start),
+            "action": self.action[start].astype(np.int64),
+            "ret": ret.astype(np.float32),
+            "discount": discount.astype(np.float32),
+            "steps": steps,
+            "next_obs": self._gather(nxt),
+        }
+
+    # --------------------------------------------------------------- accounting
+    def bytes_per_slot(self) -> int:
+        arrays = (self.rgb, self.objects, self.token_index, self.subgoals, self.action,
+                  self.reward, self.terminated, self.truncated, self.valid)
+        return int(sum(a.nbytes for a in arrays) // self.capacity)
+
+    def bytes_per_100k(self) -> int:
+        """Bytes that 100k stored transitions take (frames + per-step data; the token table
+        is a few KB and not counted)."""
+        return 100_000 * self.bytes_per_slot()
+
+    def nbytes(self) -> int:
+        """Bytes allocated by all arrays of the buffer (at full capacity)."""
+        return self.bytes_per_slot() * self.capacity + self.token_table.nbytes
+
+    # ----------------------------------------------------------------- state io
+    _SLOT_ARRAYS = ("rgb", "objects", "token_index", "subgoals", "action", "reward",
+                    "terminated", "truncated", "valid")
+
+    def state_arrays(self) -> dict[str, np.ndarray]:
+        """Arrays that describe the stored content; the slot arrays are views of the filled
+        part of each ring (no copy of the frames)."""
+        out: dict[str, np.ndarray] = {
+            "segment": np.asarray(self.segment), "num_envs": np.asarray(self.num_envs),
+            "max_objects": np.asarray(self.max_objects), "max_tokens": np.asarray(self.max_tokens),
+            "pos": self.pos, "count": self.count, "prev_done": self.prev_done,
+            "token_table": self.token_table,
+        }
+        for e in range(self.num_envs):
+            lo = e * self.segment
+            for name in self._SLOT_ARRAYS:
+                out[f"{name}_{e}"] = getattr(self, name)[lo: lo + int(self.count[e])]
+        return out
+
+    def load_state_arrays(self, data) -> None:
+        """Inverse of ``state_arrays`` (``data`` may be an ``np.load`` NpzFile). Raises
+        ValueError when the layout differs from this buffer's."""
+        for key in ("segment", "num_envs", "max_objects", "max_tokens"):
+            if int(data[key]) != getattr(self, key):
+                raise ValueError(f"replay {key} is {int(data[key])}, this buffer has {getattr(self, key)}")
+        self.clear()
+        self.pos[:] = data["pos"]
+        self.count[:] = data["count"]
+        self.prev_done[:] = data["prev_done"]
+        self.token_table = np.array(data["token_table"], np.int64).reshape(-1, self.max_tokens)
+        self._token_ids = {row.tobytes(): i for i, row in enumerate(self.token_table)}
+        for e in range(self.num_envs):
+            lo = e * self.segment
+            for name in self._SLOT_ARRAYS:
+                getattr(self, name)[lo: lo + int(self.count[e])] = data[f"{name}_{e}"]

@@ -1,0 +1,131 @@
+"""One episode's logic over KitchenSim: task and instruction sampling, reward, termination.
+
+Both adapters (the gymnasium env and the dm_control-style suite) are thin shells over
+``KitchenCore``; no game logic lives in them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from kitchen_mj import language, tasks as tasks_mod
+from kitchen_mj.sim import KitchenSim
+from kitchen_mj.world import MAX_VISIBLE, NUM_ACTIONS, describe_action
+
+MAX_INSTRUCTION_CHARS = 512
+MAX_SUBGOALS = 2
+
+
+@dataclasses.dataclass(frozen=True)
+class RewardConfig:
+    """Reward magnitudes (the paper gives the scheme, not the numbers; these are ours)."""
+
+    subgoal: float = 1.0  # each correct object interaction (a subgoal reached for the first time)
+    success: float = 5.0  # on top, when the task is done
+    step: float = -0.01  # every step
+
+
+def check_action(action) -> int:
+    """The action as an int, or ValueError naming the valid range. Bools and floats are refused."""
+    a = action
+    if isinstance(a, np.ndarray) and a.shape == ():
+        a = a[()]
+    if isinstance(a, (bool, np.bool_)) or not isinstance(a, (int, np.integer)):
+        raise ValueError(f"action must be an integer in [0, {NUM_ACTIONS - 1}]; got {action!r} "
+                         f"of type {type(action).__name__}")
+    if not 0 <= int(a) < NUM_ACTIONS:
+        raise ValueError(f"action must be an integer in [0, {NUM_ACTIONS - 1}]; got {int(a)}")
+    return int(a)
+
+
+class KitchenCore:
+    """Samples a task type of `split` (and of `tasks`, if given) and one of its descriptions per
+    episode; steps the sim; pays the reward; ends on success or at `max_steps`."""
+
+    def __init__(self, split: str = "train", task: str | None = None, tasks=None, max_steps: int = 100,
+                 rewards: RewardConfig = RewardConfig(), frame_cache: int = 4096, width: int = 84, height: int = 84):
+        if task is not None:
+            tasks = [task]
+        self.split = split
+        self.choices = tasks_mod.select(split, tasks)
+        self.descriptions = {t.name: language.descriptions(split=split, task=t.name) for t in self.choices}
+        if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) or max_steps < 1:
+            raise ValueError(f"max_steps must be a positive integer; got {max_steps!r}")
+        self.max_steps = int(max_steps)
+        self.rewards = rewards
+        self.sim = KitchenSim(width=width, height=height, frame_cache=frame_cache)
+        self.task: tasks_mod.TaskType | None = None
+        self.instruction = ""
+        self.steps = 0
+        self.best = 0  # the most subgoals reached this episode (rewards are paid once each)
+        self.done = True
+
+    def reset(self, rng: np.random.Generator, task: str | None = None, instruction: str | None = None) -> dict:
+        if task is not None:
+            t = tasks_mod.get_task(task)
+        else:
+            t = self.choices[rng.integers(len(self.choices))]
+        if instruction is None:
+            ds = self.descriptions.get(t.name) or language.descriptions(task=t.name)
+            instruction = ds[rng.integers(len(ds))].text
+        elif not isinstance(instruction, str):
+            raise TypeError(f"instruction must be a str; got {type(instruction).__name__}")
+        self.task = t
+        self.instruction = language.sanitize(instruction, MAX_INSTRUCTION_CHARS)
+        self.sim.reset(rng)
+        self.steps = 0
+        self.best = 0
+        self.done = False
+        self.last = None
+        return self.observation()
+
+    def step(self, action) -> tuple[dict, float, bool, bool, dict]:
+        a = check_action(action)
+        if self.done:
+            raise RuntimeError("the episode is over: call reset() first")
+        res = self.sim.step(a)
+        self.steps += 1
+        progress = self.task.progress(self.sim)
+        reward = self.rewards.step
+        if progress > self.best:
+            reward += self.rewards.subgoal * (progress - self.best)
+            self.best = progress
+        success = progress == self.task.num_subgoals
+        if success:
+            reward += self.rewards.success
+        terminated = success
+        truncated = not terminated and (self.steps >= self.max_steps or bool(res.physics_error))
+        self.done = terminated or truncated
+        self.last = res
+        info = self.info(a, res, success)
+        return self.observation(), float(reward), terminated, truncated, info
+
+    def observation(self) -> dict:
+        f = self.sim.frame()
+        ids = self.sim.visible_in_reach()
+        objects = np.zeros(MAX_VISIBLE, dtype=np.int64)
+        objects[:len(ids)] = ids
+        return {
+            "rgb": f.rgb.copy(),
+            "objects": objects,
+            "instruction": self.instruction,
+            "subgoals_done": np.int64(self.task.progress(self.sim)),
+        }
+
+    def info(self, a: int | None = None, res=None, success: bool = False) -> dict:
+        info = {
+            "action_mask": self.sim.action_mask(),
+            "task": self.task.name,
+            "success": bool(success),
+            "subgoals_best": self.best,
+        }
+        if res is not None:
+            info.update(action=describe_action(a), action_ok=res.ok, reason=res.reason)
+            if res.physics_error:
+                info["physics_error"] = res.physics_error
+        return info
+
+    def close(self):
+        self.sim.close()

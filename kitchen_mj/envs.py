@@ -1,0 +1,82 @@
+"""gymnasium adapter: ``kitchen_mj/Kitchen-v0``, a thin shell over KitchenCore.
+
+Description
+    An egocentric robot in a 5 m x 4 m kitchen follows a natural-language instruction: pick up X,
+    place X in Y, or slice X with Y. Task types and descriptions come from the split
+    ("train", "unseen_desc", "obj_obj", "task_obj").
+Actions
+    ``Discrete(8 + 7 * N)``: 0 move forward, 1 move back, 2 move left, 3 move right, 4 turn left,
+    5 turn right, 6 look up, 7 look down; ``8 + b * N + (o - 1)`` is interaction b (pickup, place,
+    slice, toggle on, toggle off, turn on, turn off) on object id o (``kitchen_mj.OBJECTS``).
+Observation
+    ``rgb`` uint8 (84, 84, 3); ``objects`` int64 (N,), ids visible and within reach, 0-padded;
+    ``instruction`` text; ``subgoals_done`` the subgoals the state satisfies now (N_sg).
+Reward
+    +1 per subgoal reached (once each), +5 on success, -0.01 per step (``RewardConfig``).
+Termination
+    On success; truncated at ``max_steps`` (default 100) or on a physics error (``info["physics_error"]``).
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from kitchen_mj import language
+from kitchen_mj.core import MAX_INSTRUCTION_CHARS, MAX_SUBGOALS, KitchenCore, RewardConfig
+from kitchen_mj.world import MAX_VISIBLE, NUM_ACTIONS, NUM_OBJECTS
+
+
+def observation_space(height: int = 84, width: int = 84) -> spaces.Dict:
+    return spaces.Dict({
+        "rgb": spaces.Box(0, 255, (height, width, 3), np.uint8),
+        "objects": spaces.Box(0, NUM_OBJECTS, (MAX_VISIBLE,), np.int64),
+        "instruction": spaces.Text(MAX_INSTRUCTION_CHARS, min_length=0, charset=language.CHARSET),
+        "subgoals_done": spaces.Discrete(MAX_SUBGOALS + 1),
+    })
+
+
+class KitchenEnv(gym.Env):
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 8}
+
+    def __init__(self, split: str = "train", task: str | None = None, tasks=None, render_mode: str | None = None,
+                 max_steps: int = 100, rewards: RewardConfig = RewardConfig(), frame_cache: int = 4096,
+                 render_size: tuple[int, int] = (360, 480)):
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}; got {render_mode!r}")
+        self.core = KitchenCore(split=split, task=task, tasks=tasks, max_steps=max_steps, rewards=rewards,
+                                frame_cache=frame_cache)
+        self.render_mode = render_mode
+        self.render_size = render_size
+        self.observation_space = observation_space()
+        self.action_space = spaces.Discrete(NUM_ACTIONS)
+        self._video = None
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        options = dict(options or {})
+        unknown = set(options) - {"task", "instruction"}
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {sorted(unknown)}; accepted: 'task', 'instruction'")
+        obs = self.core.reset(self.np_random, task=options.get("task"), instruction=options.get("instruction"))
+        return obs, self.core.info()
+
+    def step(self, action):
+        return self.core.step(action)
+
+    def render(self):
+        """rgb_array: the over-the-shoulder video camera (a larger, nicer view than the agent's)."""
+        if self.render_mode != "rgb_array":
+            return None
+        from kitchen_mj.video import VideoCamera
+
+        if self._video is None:
+            self._video = VideoCamera(self.core.sim, *self.render_size)
+        return self._video.render("over_shoulder")
+
+    def close(self):
+        if self._video is not None:
+            self._video.close()
+            self._video = None
+        self.core.close()

@@ -1,0 +1,6 @@
+<!-- pepper_shaker: geoms of one movable body; origin at the bottom centre -->
+<mujoco>
+  <geom name="pepper_shaker_visual" class="visual" mesh="shaker_body" material="pepper_black"/>
+  <geom name="pepper_shaker_cap_visual" class="visual" mesh="shaker_cap" material="silver"/>
+  <geom name="pepper_shaker_collision" class="collision" type="cylinder" size="0.02 0.0475" pos="0 0 0.0475"/>
+</mujoco>

@@ -1,0 +1,559 @@
+"""Train a kitchen_mj agent with Double DQN along the paper's curriculum.
+
+    MUJOCO_GL=egl python scripts/train.py                        # pickup, then place/slice
+    MUJOCO_GL=egl python scripts/train.py --curriculum place_slice   # from scratch, for comparison
+    MUJOCO_GL=egl python scripts/train.py --resume --run-name NAME   # continue runs/NAME
+
+Stages: "pickup" pre-trains on the 10 pickup task types (train descriptions), "place_slice"
+fine-tunes on the seen place and slice types (Table 2). Every ``--eval-every`` env steps the
+greedy policy is evaluated on held-out splits: unseen descriptions in the pickup stage, and
+unseen descriptions, obj_obj and task_obj in the place/slice stage. Logs go to
+``runs/<run_name>/`` (TensorBoard events and ``metrics.csv``: step, tag, value, wall time),
+checkpoints to ``runs/<run_name>/checkpoint.pt`` (+ ``replay.npz``). Ctrl-C saves and exits.
+"""
+
+from __future__ import annotations
+
+import os
+
+# Read by MuJoCo / Mesa when the GL library loads, so set before anything imports them; the
+# AsyncVectorEnv workers inherit both. LP_NUM_THREADS=0 renders inline (faster at 84x84).
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("LP_NUM_THREADS", "0")
+
+import argparse
+import ast
+import csv
+import dataclasses
+import functools
+import inspect
+import random
+import signal
+import sys
+import time
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch.utils.tensorboard import SummaryWriter
+from tqdm import tqdm
+
+# Running the script by path puts scripts/ on sys.path, not the repository root.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from agent.checkpoint import (CheckpointError, capture_rng, check_model_config, load_checkpoint,  # noqa: E402
+                              load_replay, restore_rng, save_checkpoint, save_replay)
+from agent.dqn import DoubleDQN, batch_to_torch, linear_schedule  # noqa: E402
+from agent.models import MODEL_NAMES, ModelConfig  # noqa: E402
+from agent.obs import ObsEncoder, to_tensors  # noqa: E402
+from agent.replay import ReplayBuffer  # noqa: E402
+
+ENV_ID = "kitchen_mj/Kitchen-v0"
+STAGES = ("pickup", "place_slice")
+
+
+@dataclass
+class Args:
+    exp_name: str = "ddqn"
+    """experiment name, the prefix of the default run name"""
+    run_name: str = ""
+    """folder under runs/ (default: <exp_name>__<model>__<encoder>__<seed>__<unix time>); needed with --resume"""
+    seed: int = 1
+    """seed of python, numpy and torch RNGs and of the envs"""
+    torch_threads: int = 2
+    """torch.set_num_threads for the learner process"""
+    device: str = "cpu"
+    """torch device: cpu, cuda, or auto"""
+    resume: bool = False
+    """continue runs/<run_name>/checkpoint.pt with its counters, stage, RNGs (and replay.npz)"""
+
+    # the network
+    model: str = "ours"
+    """Q-network: ours | no_cross_modal | full | rnn | gated_attention"""
+    encoder: str = "nature"
+    """image encoder: nature (the paper's, 1.7M parameters) | small (CPU-friendly)"""
+
+    # curriculum and envs
+    curriculum: str = "pickup,place_slice"
+    """comma-separated stages, run in order: pickup, place_slice"""
+    pickup_steps: int = 500_000
+    """env-step budget of the pickup stage"""
+    place_slice_steps: int = 1_000_000
+    """env-step budget of the place/slice stage"""
+    num_envs: int = 2
+    """parallel envs for collection"""
+    vector: str = "async"
+    """async (one spawned process per env) | sync (in-process; for --num-envs 1 or debugging)"""
+    max_steps: int = 0
+    """episode time limit in env steps (0: the env's default)"""
+
+    # Double DQN
+    buffer_size: int = 100_000
+    """replay capacity in transitions (~21 KB each: 100k = 2.1 GB)"""
+    learning_rate: float = 1e-4
+    """Adam learning rate"""
+    adam_eps: float = 1.5e-4
+    """Adam epsilon"""
+    gamma: float = 0.99
+    """discount factor"""
+    n_step: int = 1
+    """n-step returns (1: the plain Double-DQN target)"""
+    batch_size: int = 32
+    """transitions per gradient update"""
+    replay_ratio: float = 0.25
+    """gradient updates per env step (0.25: one update per 4 env steps)"""
+    learning_starts: int = 10_000
+    """transitions in the replay buffer before updates start"""
+    target_update_period: int = 1000
+    """updates between hard copies of the online net into the target net"""
+    tau: float = 1.0
+    """target update: 1.0 hard copies every target_update_period updates; < 1 Polyak averaging every update"""
+    max_grad_norm: float = 10.0
+    """global gradient-norm clip (0 disables)"""
+    start_e: float = 1.0
+    """epsilon at the start of the first stage"""
+    finetune_start_e: float = 0.5
+    """epsilon at the start of a later stage (the agent is pre-trained)"""
+    end_e: float = 0.05
+    """final epsilon of each stage"""
+    exploration_fraction: float = 0.2
+    """fraction of a stage's budget over which epsilon anneals linearly"""
+    reset_replay_each_stage: bool = False
+    """empty the replay buffer when a new stage starts (default: keep the earlier stage's data)"""
+
+    # evaluation, logging, checkpoints
+    eval_every: int = 50_000
+    """env steps between greedy evaluations (0: only at the end of each stage)"""
+    eval_episodes: int = 20
+    """episodes per evaluation split (0: no evaluation)"""
+    eval_epsilon: float = 0.0
+    """epsilon of the evaluation policy (0: greedy)"""
+    eval_splits_pickup: str = "unseen_desc"
+    """held-out splits evaluated in the pickup stage"""
+    eval_splits_place_slice: str = "unseen_desc,obj_obj,task_obj"
+    """held-out splits evaluated in the place/slice stage"""
+    log_every: int = 1000
+    """env steps between scalar logs of losses, epsilon and speed"""
+    save_every: int = 100_000
+    """env steps between checkpoints (0: only at the end and on Ctrl-C)"""
+    save_replay: bool = True
+    """also save the replay buffer (runs/<run>/replay.npz, ~2.1 GB per 100k transitions)"""
+    progress: bool = True
+    """show a tqdm progress bar"""
+
+
+# ------------------------------------------------------------------ arguments
+def _field_docs(cls) -> dict[str, str]:
+    """The docstring under each dataclass field, read from the source (as tyro does)."""
+    body = ast.parse(inspect.getsource(cls)).body[0].body
+    docs = {}
+    for node, nxt in zip(body, body[1:]):
+        if isinstance(node, ast.AnnAssign) and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant):
+            docs[node.target.id] = str(nxt.value.value)
+    return docs
+
+
+def _str2bool(text: str) -> bool:
+    if text.lower() in ("1", "true", "yes", "on"):
+        return True
+    if text.lower() in ("0", "false", "no", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
+
+
+def parse_args(argv=None) -> tuple[Args, set[str]]:
+    """Args from the command line, and the names of the fields given on it."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    docs = _field_docs(Args)
+    defaults = Args()
+    for f in dataclasses.fields(Args):
+        flag = "--" + f.name.replace("_", "-")
+        default = getattr(defaults, f.name)
+        kwargs = dict(default=argparse.SUPPRESS, help=f"{docs.get(f.name, '')} (default: {default})")
+        if isinstance(default, bool):
+            parser.add_argument(flag, type=_str2bool, nargs="?", const=True, metavar="BOOL", **kwargs)
+        else:
+            parser.add_argument(flag, type=type(default), metavar=type(default).__name__.upper(), **kwargs)
+    given = vars(parser.parse_args(argv))
+    args = dataclasses.replace(defaults, **given)
+    return args, set(given)
+
+
+def check_args(args: Args) -> list[str]:
+    if args.model not in MODEL_NAMES:
+        raise SystemExit(f"--model must be one of {', '.join(MODEL_NAMES)}, got {args.model!r}")
+    stages = [s.strip() for s in args.curriculum.split(",") if s.strip()]
+    bad = [s for s in stages if s not in STAGES]
+    if not stages or bad:
+        raise SystemExit(f"--curriculum takes stages from {', '.join(STAGES)}, got {args.curriculum!r}")
+    if args.vector not in ("async", "sync"):
+        raise SystemExit(f"--vector must be async or sync, got {args.vector!r}")
+    if args.resume and not args.run_name:
+        raise SystemExit("--resume needs --run-name (the folder under runs/ to continue)")
+    return stages
+
+
+# ------------------------------------------------------------------------ envs
+def _env_thunk(split: str, tasks, max_steps: int, ignore_sigint: bool):
+    if ignore_sigint:  # Ctrl-C is for the learner, which saves and then closes the workers
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    import kitchen_mj  # noqa: F401  (registers the env id)
+
+    kwargs = {"max_steps": max_steps} if max_steps > 0 else {}
+    return gym.make(ENV_ID, split=split, tasks=tasks, **kwargs)
+
+
+def make_envs(args: Args, split: str, tasks) -> gym.vector.VectorEnv:
+    if args.vector == "sync":
+        fns = [functools.partial(_env_thunk, split, tasks, args.max_steps, False)] * args.num_envs
+        return gym.vector.SyncVectorEnv(fns, autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP)
+    fns = [functools.partial(_env_thunk, split, tasks, args.max_steps, True)] * args.num_envs
+    return gym.vector.AsyncVectorEnv(fns, context="spawn", autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP)
+
+
+def stage_budget(args: Args, stage: str) -> int:
+    return {"pickup": args.pickup_steps, "place_slice": args.place_slice_steps}[stage]
+
+
+def eval_splits(args: Args, stage: str) -> list[str]:
+    text = {"pickup": args.eval_splits_pickup, "place_slice": args.eval_splits_place_slice}[stage]
+    return [s.strip() for s in text.split(",") if s.strip()]
+
+
+def evaluate(learner: DoubleDQN, encoder: ObsEncoder, env: gym.Env, episodes: int, epsilon: float, seed: int,
+             stop=lambda: False) -> dict[str, float]:
+    """Success rate and mean return of the (epsilon-)greedy policy over fixed-seed episodes."""
+    rng = np.random.default_rng(seed)
+    successes, returns = [], []
+    for ep in range(episodes):
+        obs, info = env.reset(seed=seed + ep)
+        done, ret = False, 0.0
+        while not done and not stop():
+            action = learner.act(to_tensors(encoder(obs), learner.device), epsilon, rng)[0]
+            obs, reward, terminated, truncated, info = env.step(int(action))
+            ret += float(reward)
+            done = terminated or truncated
+        if not done:
+            break
+        successes.append(bool(info.get("success", False)))
+        returns.append(ret)
+    return {"success_rate": float(np.mean(successes)) if successes else float("nan"),
+            "episode_return": float(np.mean(returns)) if returns else float("nan"), "episodes": len(successes)}
+
+
+# --------------------------------------------------------------------- logging
+class Logger:
+    """Scalars to TensorBoard and to metrics.csv (step, tag, value, wall_time)."""
+
+    def __init__(self, run_dir: Path, args: Args):
+        self.writer = SummaryWriter(str(run_dir))
+        path = run_dir / "metrics.csv"
+        new = not path.exists()
+        self.file = open(path, "a", newline="")
+        self.csv = csv.writer(self.file)
+        if new:
+            self.csv.writerow(["step", "tag", "value", "wall_time"])
+            self.writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(
+                f"|{k}|{v}|" for k, v in dataclasses.asdict(args).items()))
+
+    def scalar(self, tag: str, value: float, step: int) -> None:
+        self.writer.add_scalar(tag, value, step)
+        self.csv.writerow([step, tag, f"{value:.6g}", f"{time.time():.3f}"])
+
+    def flush(self) -> None:
+        self.writer.flush()
+        self.file.flush()
+
+    def close(self) -> None:
+        self.writer.close()
+        self.file.close()
+
+
+class Profiler:
+    """Wall time per section of the loop; a no-op unless ``enabled`` (used by bench_train.py)."""
+
+    def __init__(self, enabled: bool = False):
+        self.enabled = enabled
+        self.totals: dict[str, float] = {}
+
+    def section(self, name: str):
+        return _Section(self, name) if self.enabled else _NULL
+
+    def tick(self, env_steps: int, updates: int) -> None:
+        """Called once per loop iteration."""
+
+
+class _Section:
+    __slots__ = ("prof", "name", "t0")
+
+    def __init__(self, prof: Profiler, name: str):
+        self.prof, self.name = prof, name
+
+    def __enter__(self):
+        self.t0 = time.perf_counter()
+
+    def __exit__(self, *exc):
+        self.prof.totals[self.name] = self.prof.totals.get(self.name, 0.0) + time.perf_counter() - self.t0
+
+
+class _NullSection:
+    def __enter__(self):
+        return None
+
+    def __exit__(self, *exc):
+        return False
+
+
+_NULL = _NullSection()
+
+
+# ------------------------------------------------------------------------ main
+def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = None) -> dict:
+    prof = profiler or Profiler()
+    checkpoint = None
+    if args.resume:
+        run_dir = Path("runs") / args.run_name
+        ckpt_path = run_dir / "checkpoint.pt"
+        checkpoint = load_checkpoint(ckpt_path)
+        # The run's own settings, except those given again on this command line.
+        saved = {k: v for k, v in checkpoint["config"].items() if k not in given and k in Args.__dataclass_fields__}
+        args = dataclasses.replace(args, **saved)
+        args.resume = True
+    stages = check_args(args)
+    if not args.run_name:
+        args.run_name = f"{args.exp_name}__{args.model}__{args.encoder}__{args.seed}__{int(time.time())}"
+    run_dir = Path("runs") / args.run_name
+    run_dir.mkdir(parents=True, exist_ok=True)
+    ckpt_path, replay_path = run_dir / "checkpoint.pt", run_dir / "replay.npz"
+
+    # Seeding, in one place.
+    random.seed(args.seed)
+    np.random.seed(args.seed)
+    torch.manual_seed(args.seed)
+    rng = np.random.default_rng(args.seed)
+    torch.set_num_threads(args.torch_threads)
+    device = torch.device("cuda" if args.device == "auto" and torch.cuda.is_available() else
+                          "cpu" if args.device == "auto" else args.device)
+
+    import kitchen_mj
+    from kitchen_mj import language
+
+    vocab = language.default_vocabulary()
+    encoder = ObsEncoder(vocab, language.MAX_TOKENS)
+    model_cfg = ModelConfig(name=args.model, num_objects=kitchen_mj.NUM_OBJECTS, vocab_size=len(vocab),
+                            encoder=args.encoder)
+    learner = DoubleDQN(model_cfg, lr=args.learning_rate, adam_eps=args.adam_eps, max_grad_norm=args.max_grad_norm,
+                        target_update_period=args.target_update_period, tau=args.tau, device=device)
+    rb = ReplayBuffer(args.buffer_size, args.num_envs, max_objects=kitchen_mj.MAX_VISIBLE,
+                      max_tokens=language.MAX_TOKENS, n_step=args.n_step, gamma=args.gamma)
+    counters = {"env_steps": 0, "updates": 0, "episodes": 0, "stage": 0, "stage_steps": 0, "updates_due": 0.0}
+    epsilon = args.start_e
+
+    if checkpoint is not None:
+        check_model_config(checkpoint, {
+            "name": model_cfg.name, "encoder": model_cfg.encoder, "num_objects": model_cfg.num_objects,
+            "vocab_size": model_cfg.vocab_size}, ckpt_path)
+        learner.load_state_dict(checkpoint["learner"])
+        counters.update(checkpoint["counters"])
+        epsilon = float(checkpoint["epsilon"])
+        restore_rng(checkpoint["rng"], rng)
+        if args.save_replay:
+            for path in (replay_path, replay_path.with_name(replay_path.name + ".prev")):
+                try:
+                    load_replay(path, rb, expect_meta={"env_steps": counters["env_steps"]})
+                    print(f"replay: {len(rb)} transitions from {path}")
+                    break
+                except CheckpointError as e:
+                    print(f"replay not restored: {e}")
+            else:
+                print("replay: starting empty (it refills before updates resume)")
+        print(f"resumed from {ckpt_path}: env_steps={counters['env_steps']} updates={counters['updates']} "
+              f"episodes={counters['episodes']} stage={stages[counters['stage']]} "
+              f"stage_steps={counters['stage_steps']}")
+
+    logger = Logger(run_dir, args)
+    interrupted = False
+
+    def on_sigint(signum, frame):
+        nonlocal interrupted
+        if interrupted:  # a second Ctrl-C: stop now
+            raise KeyboardInterrupt
+        interrupted = True
+        print("\nCtrl-C: saving a checkpoint, then exiting (Ctrl-C again to abort)", file=sys.stderr)
+
+    old_handler = signal.signal(signal.SIGINT, on_sigint)
+
+    def save(pending_obs) -> None:
+        counters["updates"] = learner.updates
+        if args.save_replay:
+            save_replay(replay_path, rb, pending_obs, meta={"env_steps": counters["env_steps"]})
+        save_checkpoint(ckpt_path, {
+            "learner": learner.state_dict(), "counters": dict(counters), "epsilon": epsilon,
+            "rng": capture_rng(rng), "config": dataclasses.asdict(args), "model_config": dataclasses.asdict(model_cfg),
+        })
+
+    total_budget = sum(stage_budget(args, s) for s in stages)
+    done_before = sum(stage_budget(args, s) for s in stages[:counters["stage"]]) + counters["stage_steps"]
+    bar = tqdm(total=total_budget, initial=min(done_before, total_budget), disable=not args.progress,
+               dynamic_ncols=True, unit="step", smoothing=0.05)
+    recent_returns, recent_success = deque(maxlen=100), deque(maxlen=100)
+    speed = deque(maxlen=64)  # (time, env_steps, updates)
+    eval_results: dict[str, float] = {}
+    last_losses: dict[str, float] = {}
+    start_time = time.time()
+    start_steps, start_updates = counters["env_steps"], learner.updates
+    obs_b = None
+
+    def stage_done() -> bool:
+        return counters["stage_steps"] >= stage_budget(args, stages[counters["stage"]])
+
+    # A stage's counters stay at its budget until the next stage starts, so a finished run can
+    # be resumed with a larger budget.
+    while not interrupted and not (counters["stage"] == len(stages) - 1 and stage_done()):
+        if stage_done():
+            counters["stage"] += 1
+            counters["stage_steps"] = 0
+            if args.reset_replay_each_stage:
+                rb.clear()
+        stage = stages[counters["stage"]]
+        budget = stage_budget(args, stage)
+        stage_start_e = args.start_e if counters["stage"] == 0 else args.finetune_start_e
+        envs = make_envs(args, "train", stage)
+        eval_envs: dict[str, gym.Env] = {}
+        obs, _ = envs.reset(seed=int(rng.integers(2**31 - 1)))
+        obs_b = encoder(obs)
+        autoreset = np.zeros(args.num_envs, bool)
+        ep_return = np.zeros(args.num_envs)
+        ep_length = np.zeros(args.num_envs, np.int64)
+        can_overlap = hasattr(envs, "step_async")
+
+        def run_eval() -> None:
+            if args.eval_episodes <= 0:
+                return
+            for split in eval_splits(args, stage):
+                if split not in eval_envs:
+                    eval_envs[split] = _env_thunk(split, stage, args.max_steps, False)
+                res = evaluate(learner, encoder, eval_envs[split], args.eval_episodes, args.eval_epsilon,
+                               seed=10_000_019 + 1000 * counters["stage"], stop=lambda: interrupted)
+                if res["episodes"] < args.eval_episodes:
+                    return
+                eval_results[f"{stage}/{split}"] = res["success_rate"]
+                logger.scalar(f"eval/{split}/success_rate", res["success_rate"], counters["env_steps"])
+                logger.scalar(f"eval/{split}/episode_return", res["episode_return"], counters["env_steps"])
+            logger.flush()
+
+        while counters["stage_steps"] < budget and not interrupted:
+            epsilon = linear_schedule(stage_start_e, args.end_e, int(args.exploration_fraction * budget),
+                                      counters["stage_steps"])
+            with prof.section("act"):
+                actions = learner.act(to_tensors(obs_b, device), epsilon, rng)
+
+            # Step the envs in their processes while the learner updates on what is stored.
+            with prof.section("env"):
+                if can_overlap:
+                    envs.step_async(actions)
+            n_updates = int(counters["updates_due"])
+            counters["updates_due"] -= n_updates
+            for _ in range(n_updates):
+                with prof.section("sample"):
+                    batch = batch_to_torch(rb.sample(args.batch_size, rng), device)
+                with prof.section("update"):
+                    last_losses = learner.update(batch)
+            with prof.section("env"):
+                next_obs, reward, terminated, truncated, info = envs.step_wait() if can_overlap else envs.step(actions)
+            with prof.section("replay_add"):
+                rb.add(obs_b, actions, reward, terminated, truncated)
+                next_obs_b = encoder(next_obs)
+
+            # Episode bookkeeping; the step after a done was an autoreset step, not a real one.
+            real = ~autoreset
+            n_real = int(real.sum())
+            ep_return += np.where(real, reward, 0.0)
+            ep_length += real
+            done = (terminated | truncated) & real
+            for i in np.flatnonzero(done):
+                success = bool(info["success"][i]) if "success" in info else False
+                recent_returns.append(ep_return[i])
+                recent_success.append(success)
+                counters["episodes"] += 1
+                logger.scalar("charts/episode_return", ep_return[i], counters["env_steps"])
+                logger.scalar("charts/episode_length", ep_length[i], counters["env_steps"])
+                logger.scalar("charts/success", float(success), counters["env_steps"])
+                ep_return[i], ep_length[i] = 0.0, 0
+            autoreset = terminated | truncated
+            obs_b = next_obs_b
+
+            prev_steps = counters["env_steps"]
+            counters["env_steps"] += n_real
+            counters["stage_steps"] += n_real
+            if len(rb) >= args.learning_starts:
+                counters["updates_due"] += n_real * args.replay_ratio
+            counters["updates"] = learner.updates
+            bar.update(n_real)
+            prof.tick(counters["env_steps"], learner.updates)
+
+            step = counters["env_steps"]
+            if step // args.log_every != prev_steps // args.log_every:
+                now = time.time()
+                speed.append((now, step, learner.updates))
+                t0, s0, u0 = speed[0] if len(speed) > 1 else (start_time, start_steps, start_updates)
+                sps = (step - s0) / max(now - t0, 1e-9)
+                ups = (learner.updates - u0) / max(now - t0, 1e-9)
+                logger.scalar("charts/epsilon", epsilon, step)
+                logger.scalar("charts/sps", sps, step)
+                logger.scalar("charts/updates_per_second", ups, step)
+                logger.scalar("charts/stage", counters["stage"], step)
+                if recent_success:
+                    logger.scalar("charts/success_rate", float(np.mean(recent_success)), step)
+                    logger.scalar("charts/mean_episode_return", float(np.mean(recent_returns)), step)
+                if last_losses:
+                    logger.scalar("losses/td_loss", last_losses["td_loss"], step)
+                    logger.scalar("losses/q_mean", last_losses["q_mean"], step)
+                    logger.scalar("losses/grad_norm", last_losses["grad_norm"], step)
+                bar.set_postfix_str(
+                    f"{stage} sps={sps:.0f} ups={ups:.1f} eps={epsilon:.2f} "
+                    f"ret={np.mean(recent_returns) if recent_returns else float('nan'):.2f} "
+                    f"succ={np.mean(recent_success) if recent_success else float('nan'):.2f}", refresh=False)
+                logger.flush()
+            if args.eval_every > 0 and step // args.eval_every != prev_steps // args.eval_every:
+                run_eval()
+            if args.save_every > 0 and step // args.save_every != prev_steps // args.save_every:
+                save(obs_b)
+
+        if not interrupted:  # the stage is finished
+            run_eval()
+            if counters["stage"] < len(stages) - 1:
+                rb.cut(obs_b)  # the next stage's envs start fresh streams
+                obs_b = None
+        envs.close()
+        for env in eval_envs.values():
+            env.close()
+
+    bar.close()
+    save(obs_b)
+    logger.close()
+    signal.signal(signal.SIGINT, old_handler)
+    wall = time.time() - start_time
+    summary = {
+        "run_name": args.run_name, "env_steps": counters["env_steps"], "updates": learner.updates,
+        "episodes": counters["episodes"], "stage": counters["stage"], "interrupted": interrupted,
+        "success_rate_recent": float(np.mean(recent_success)) if recent_success else float("nan"),
+        "sps": (counters["env_steps"] - start_steps) / max(wall, 1e-9),
+        "ups": (learner.updates - start_updates) / max(wall, 1e-9), "eval": eval_results, "wall_s": wall,
+    }
+    evals = " ".join(f"{k}={v:.2f}" for k, v in eval_results.items())
+    print(f"{'interrupted' if interrupted else 'done'}: run={args.run_name} env_steps={summary['env_steps']} "
+          f"updates={summary['updates']} episodes={summary['episodes']} "
+          f"train_success(last 100)={summary['success_rate_recent']:.2f} {evals} "
+          f"sps={summary['sps']:.1f} ups={summary['ups']:.1f} wall={wall:.0f}s checkpoint={ckpt_path}")
+    return summary
+
+
+if __name__ == "__main__":
+    cli_args, cli_given = parse_args()
+    result = main(cli_args, cli_given)
+    sys.exit(130 if result["interrupted"] else 0)

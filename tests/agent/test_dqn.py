@@ -1,0 +1,145 @@
+"""DoubleDQN: the update lowers the TD loss, the target is online-argmax over valid actions
+evaluated by the target net, epsilon-greedy acts over valid actions only."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from agent.dqn import DoubleDQN, linear_schedule
+from agent.models import ModelConfig, ModelOutput, interaction_mask
+
+N, K, L, V = 6, 5, 10, 40
+NUM_ACTIONS = 8 + 7 * N
+
+
+def _obs(b: int, gen: torch.Generator) -> dict[str, torch.Tensor]:
+    tokens = torch.randint(2, V, (b, L), generator=gen)
+    tokens[:, 7:] = 0
+    objects = torch.randint(0, N + 1, (b, K), generator=gen)
+    objects[:, 0] = torch.randint(1, N + 1, (b,), generator=gen)  # at least one object in view
+    return {
+        "rgb": torch.randint(0, 256, (b, 84, 84, 3), dtype=torch.uint8, generator=gen),
+        "tokens": tokens,
+        "objects": objects,
+        "subgoals_done": torch.randint(0, 2, (b,), generator=gen),
+    }
+
+
+def _batch(b: int = 32, seed: int = 0) -> dict:
+    gen = torch.Generator().manual_seed(seed)
+    obs, nxt = _obs(b, gen), _obs(b, gen)
+    mask = interaction_mask(obs["objects"], N)
+    action = torch.stack([torch.multinomial(m.float(), 1, generator=gen)[0] for m in mask])
+    return {
+        "obs": obs, "next_obs": nxt, "action": action,
+        "ret": torch.randn(b, generator=gen),
+        "discount": torch.where(torch.rand(b, generator=gen) < 0.2, 0.0, 0.99),
+    }
+
+
+def _learner(**kw) -> DoubleDQN:
+    torch.manual_seed(0)
+    cfg = ModelConfig(name=kw.pop("name", "ours"), num_objects=N, vocab_size=V, encoder="small")
+    return DoubleDQN(cfg, **kw)
+
+
+def test_update_lowers_td_loss_on_fixed_batch():
+    learner = _learner(lr=1e-3, target_update_period=10_000)
+    batch = _batch()
+    with torch.no_grad():
+        before = float(learner.loss(batch)[0])
+    stats = [learner.update(batch) for _ in range(40)]
+    with torch.no_grad():
+        after = float(learner.loss(batch)[0])
+    assert after < 0.5 * before, (before, after)
+    assert stats[-1]["td_loss"] < stats[0]["td_loss"]
+    assert set(stats[0]) == {"td_loss", "q_mean", "grad_norm"}
+    assert all(np.isfinite(list(s.values())).all() for s in stats)
+    assert learner.updates == 40
+
+
+class _PreferInvalid(nn.Module):
+    """The real network, with a huge Q on one interaction whose object is NOT in view."""
+
+    def __init__(self, net: nn.Module):
+        super().__init__()
+        self.net = net
+
+    def forward(self, rgb, tokens, objects, subgoals_done):
+        out = self.net(rgb, tokens, objects, subgoals_done)
+        invalid = ~interaction_mask(objects, N)
+        first_invalid = invalid.float().argmax(dim=1)
+        q = out.q.clone()
+        q[torch.arange(len(q)), first_invalid] = 1e9
+        return ModelOutput(q, out.text_attention, out.object_attention)
+
+
+def test_target_is_online_argmax_over_valid_actions_evaluated_by_target():
+    learner = _learner()
+    with torch.no_grad():  # make the target net differ from the online net
+        for p in learner.target.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    batch = _batch(seed=1)
+    nxt = batch["next_obs"]
+    args = (nxt["rgb"], nxt["tokens"], nxt["objects"], nxt["subgoals_done"])
+    mask = interaction_mask(nxt["objects"], N)
+    assert (~mask).any(dim=1).all(), "every row needs an invalid action for this test"
+    with torch.no_grad():
+        q_online = learner.online(*args).q.masked_fill(~mask, -torch.inf)
+        q_target = learner.target(*args).q
+    a_star = q_online.argmax(dim=1)
+    want = batch["ret"] + batch["discount"] * q_target.gather(1, a_star[:, None]).squeeze(1)
+    learner.online = _PreferInvalid(learner.online)
+    got = learner.td_target(nxt, batch["ret"], batch["discount"])
+    torch.testing.assert_close(got, want)
+    # Not the target net's own argmax (plain DQN), and not the max over all actions.
+    plain = batch["ret"] + batch["discount"] * q_target.masked_fill(~mask, -torch.inf).max(dim=1).values
+    assert not torch.allclose(got, plain)
+    assert torch.all(mask.gather(1, learner.greedy(nxt)[:, None]))
+
+
+def test_act_epsilon_greedy_over_valid_actions():
+    learner = _learner()
+    obs = _obs(8, torch.Generator().manual_seed(3))
+    mask = interaction_mask(obs["objects"], N).numpy()
+    rng = np.random.default_rng(0)
+    rand = np.stack([learner.act(obs, 1.0, rng) for _ in range(200)])
+    assert all(mask[i, rand[:, i]].all() for i in range(8)), "random action outside the valid set"
+    assert (rand < 8).any() and (rand >= 8).any()
+    greedy = learner.act(obs, 0.0, rng)
+    np.testing.assert_array_equal(greedy, learner.greedy(obs).numpy())
+    assert mask[np.arange(8), greedy].all()
+
+
+def test_linear_schedule():
+    assert linear_schedule(1.0, 0.1, 100, 0) == 1.0
+    assert linear_schedule(1.0, 0.1, 100, 50) == pytest.approx(0.55)
+    assert linear_schedule(1.0, 0.1, 100, 500) == pytest.approx(0.1)
+    assert linear_schedule(1.0, 0.1, 0, 0) == 0.1
+
+
+def test_hard_and_polyak_target_updates():
+    batch = _batch(8)
+    hard = _learner(target_update_period=3, lr=1e-3)
+    first = [p.clone() for p in hard.target.parameters()]
+    hard.update(batch)
+    hard.update(batch)
+    assert all(torch.equal(a, b) for a, b in zip(first, hard.target.parameters()))
+    hard.update(batch)
+    assert all(torch.equal(a, b) for a, b in zip(hard.online.parameters(), hard.target.parameters()))
+
+    soft = _learner(tau=0.5, lr=1e-3)
+    old_target = [p.clone() for p in soft.target.parameters()]
+    soft.update(batch)
+    for t, o, t0 in zip(soft.target.parameters(), soft.online.parameters(), old_target):
+        torch.testing.assert_close(t, 0.5 * t0 + 0.5 * o)
+
+
+def test_fused_adam_and_channels_last():
+    learner = _learner()
+    assert learner.optimizer.defaults.get("fused") in (True, None)
+    conv = [m for m in learner.online.modules() if isinstance(m, nn.Conv2d)]
+    assert conv and all(m.weight.is_contiguous(memory_format=torch.channels_last) for m in conv)

@@ -1,0 +1,175 @@
+"""Tests of the agent's Q-networks (agent/models.py, agent/encoders.py)."""
+
+import pytest
+import torch
+
+from agent.models import (
+    ENCODERS,
+    MASKED_Q,
+    MODEL_NAMES,
+    NUM_INTERACTIONS,
+    NUM_NAV,
+    ModelConfig,
+    build_model,
+    count_parameters,
+    interaction_mask,
+)
+
+N = 12  # objects
+V = 50  # vocabulary
+ATTENTION_MODELS = ("ours", "no_cross_modal", "full")
+CROSS_MODAL_MODELS = ("ours", "full")
+
+
+def make_batch(b=4, L=16, K=5, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    rgb = torch.randint(0, 256, (b, 84, 84, 3), dtype=torch.uint8, generator=g)
+    lengths = torch.randint(1, L + 1, (b,), generator=g)
+    lengths[0] = L  # one full-length row
+    lengths[-1] = 1  # one single-token row
+    tokens = torch.randint(1, V, (b, L), generator=g)
+    tokens[torch.arange(L)[None, :] >= lengths[:, None]] = 0
+    objects = torch.randint(1, N + 1, (b, K), generator=g)
+    n_visible = torch.randint(0, K + 1, (b,), generator=g)
+    n_visible[0] = K
+    n_visible[-1] = 0  # nothing in reach
+    objects[torch.arange(K)[None, :] >= n_visible[:, None]] = 0
+    subgoals = torch.randint(0, 3, (b,), generator=g)
+    subgoals[-1] = 99  # beyond max_subgoals: clipped
+    return rgb, tokens, objects, subgoals
+
+
+def model(name, encoder="small", seed=0):
+    torch.manual_seed(seed)
+    return build_model(ModelConfig(name, num_objects=N, vocab_size=V, encoder=encoder))
+
+
+def test_config_validation_lists_valid_choices():
+    with pytest.raises(ValueError, match="gated_attention"):
+        ModelConfig("transformer", N, V)
+    with pytest.raises(ValueError, match="nature"):
+        ModelConfig("ours", N, V, encoder="resnet")
+    assert ModelConfig("ours", N, V).num_actions == NUM_NAV + NUM_INTERACTIONS * N
+
+
+def test_interaction_mask_layout():
+    objects = torch.tensor([[3, 0, 1], [0, 0, 0]])
+    mask = interaction_mask(objects, N)
+    assert mask.shape == (2, NUM_NAV + NUM_INTERACTIONS * N) and mask.dtype == torch.bool
+    assert mask[:, :NUM_NAV].all()
+    expect = torch.zeros(2, NUM_NAV + NUM_INTERACTIONS * N, dtype=torch.bool)
+    expect[:, :NUM_NAV] = True
+    for b in range(NUM_INTERACTIONS):
+        for o in (1, 3):
+            expect[0, NUM_NAV + b * N + (o - 1)] = True
+    assert torch.equal(mask, expect)
+
+
+@pytest.mark.parametrize("encoder", ENCODERS)
+@pytest.mark.parametrize("name", MODEL_NAMES)
+@pytest.mark.parametrize("L,K", [(16, 5), (32, 1), (3, 9)])
+def test_shapes_and_masking(name, encoder, L, K):
+    rgb, tokens, objects, subgoals = make_batch(b=4, L=L, K=K)
+    m = model(name, encoder)
+    with torch.no_grad():
+        out = m(rgb, tokens, objects, subgoals)
+    q = out.q
+    assert q.shape == (4, NUM_NAV + NUM_INTERACTIONS * N) and q.dtype == torch.float32
+    valid = interaction_mask(objects, N)
+    assert torch.all(q[~valid] == MASKED_Q)
+    assert torch.isfinite(q[valid]).all() and (q[valid] > MASKED_Q / 2).all()
+    assert (q[:, :NUM_NAV] > MASKED_Q / 2).all()
+    if name in ATTENTION_MODELS:
+        assert out.text_attention.shape == (4, L)
+    else:
+        assert out.text_attention is None
+    if name in CROSS_MODAL_MODELS:
+        assert out.object_attention.shape == (4, K + 1)
+    else:
+        assert out.object_attention is None
+
+
+@pytest.mark.parametrize("name", ATTENTION_MODELS)
+def test_attention_weights_normalised_and_zero_on_padding(name):
+    rgb, tokens, objects, subgoals = make_batch(b=6, L=20, K=6, seed=1)
+    with torch.no_grad():
+        out = model(name)(rgb, tokens, objects, subgoals)
+    w = out.text_attention
+    assert torch.allclose(w.sum(1), torch.ones(6), atol=1e-5)
+    assert torch.all(w[tokens == 0] == 0) and (w[tokens != 0] > 0).all()
+    if name in CROSS_MODAL_MODELS:
+        wo = out.object_attention
+        assert torch.allclose(wo.sum(1), torch.ones(6), atol=1e-5)
+        assert torch.all(wo[:, :-1][objects == 0] == 0)
+        assert (wo[:, :-1][objects != 0] > 0).all() and (wo[:, -1] > 0).all()
+        assert torch.allclose(wo[-1, -1], torch.tensor(1.0))  # no object in reach
+
+
+def test_nature_encoder_size_matches_paper():
+    m = model("ours", "nature")
+    n_enc, n_all = count_parameters(m.encoder), count_parameters(m)
+    assert 1.5e6 <= n_enc <= 1.9e6
+    assert n_enc / n_all >= 0.8
+    assert count_parameters(model("ours", "small").encoder) < n_enc
+
+
+def test_additive_head_generalises_to_unseen_pair():
+    """Eq. 7: fit Q(b, o) = A[b] + B[o] on 8 of the 9 pairs b in {0,1,2}, o in {1,2,3};
+    the additive model then predicts the held-out pair (b=0, o=3), whose interaction
+    and object were each seen with other partners. (The "full" model's output for that
+    pair is a separate unit that no training target constrains.)"""
+    torch.manual_seed(0)
+    A = torch.tensor([0.5, -0.3, 0.2])
+    Bo = torch.tensor([0.4, -0.6, 0.1])
+    pairs = [(b, o) for b in range(3) for o in (1, 2, 3)]
+    held_out = (0, 3)
+    train = [p for p in pairs if p != held_out]
+    idx = lambda b, o: NUM_NAV + b * N + (o - 1)  # noqa: E731
+    tr_idx = torch.tensor([idx(b, o) for b, o in train])
+    tr_tgt = torch.stack([A[b] + Bo[o - 1] for b, o in train])
+
+    rgb, tokens, _, _ = make_batch(b=4, L=10, K=3, seed=2)
+    tokens = tokens[:1].expand(4, -1)  # one instruction, several views
+    objects = torch.tensor([[1, 2, 3]]).expand(4, -1)
+    subgoals = torch.zeros(4, dtype=torch.long)
+    m = model("ours")
+    opt = torch.optim.Adam(m.parameters(), lr=3e-3)
+    for _ in range(300):
+        q = m(rgb, tokens, objects, subgoals).q
+        loss = (q[:, tr_idx] - tr_tgt).pow(2).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    m.eval()
+    with torch.no_grad():
+        q = m(rgb, tokens, objects, subgoals).q
+    target = A[held_out[0]] + Bo[held_out[1] - 1]
+    scale = torch.cat([A, Bo]).abs().max()
+    err = (q[:, idx(*held_out)] - target).abs().max()
+    assert err < 0.1 * scale, f"held-out error {err:.3f}"
+
+
+@pytest.mark.parametrize("name", MODEL_NAMES)
+def test_gradients_reach_every_parameter(name):
+    rgb, tokens, objects, subgoals = make_batch(b=6, L=12, K=6, seed=3)
+    m = model(name)
+    q = m(rgb, tokens, objects, subgoals).q
+    valid = interaction_mask(objects, N)
+    w = torch.randn(q.shape, generator=torch.Generator().manual_seed(0))
+    (q * w)[valid].sum().backward()
+    for pname, p in m.named_parameters():
+        assert p.grad is not None and p.grad.abs().sum() > 0, pname
+
+
+@pytest.mark.parametrize("encoder", ENCODERS)
+@pytest.mark.parametrize("name", MODEL_NAMES)
+def test_batch_consistency(name, encoder):
+    rgb, tokens, objects, subgoals = make_batch(b=5, L=14, K=4, seed=4)
+    m = model(name, encoder).eval()
+    with torch.no_grad():
+        full = m(rgb, tokens, objects, subgoals)
+        for i in range(5):
+            one = m(rgb[i : i + 1], tokens[i : i + 1], objects[i : i + 1], subgoals[i : i + 1])
+            for a, b in zip(full, one):
+                if a is not None:
+                    assert torch.allclose(a[i : i + 1], b, atol=1e-5, rtol=0)
