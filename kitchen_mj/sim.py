@@ -48,6 +48,7 @@ ON_COLORS = {
 }
 BURNER_ON = (1.0, 0.25, 0.05, 1.0)
 VISIBLE_GROUP, HIDDEN_GROUP = 2, 5
+_STEPS = ((1, 0), (0, 1), (-1, 0), (0, -1))  # grid step of headings east, north, west, south
 _GEOM = int(mujoco.mjtObj.mjOBJ_GEOM)  # a plain int: comparing arrays to the enum is elementwise Python
 
 
@@ -156,6 +157,12 @@ class KitchenSim:
         self.vadr = {b: m.jnt_dofadr[m.body_jntadr[b]] for b in self.free_bodies}
         self.body_collision = {b: np.array([g for g in range(n) if m.geom_bodyid[g] == b and m.geom_group[g] == 3])
                                for b in self.free_bodies}
+        # half the length of each movable body along its own x axis (its collision boxes)
+        self.half_length = {}
+        for b in self.free_bodies:
+            gs = self.body_collision[b]
+            self.half_length[b] = float(max(abs(m.geom_pos[g][0]) + (m.geom_size[g][0] if m.geom_type[g] ==
+                                            mujoco.mjtGeom.mjGEOM_BOX else m.geom_rbound[g]) for g in gs))
         self.weld = {}
         for e in range(m.neq):
             name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_EQUALITY, e)
@@ -372,16 +379,17 @@ class KitchenSim:
         return mask
 
     def _nav_target(self, a: int) -> tuple[Pose, str]:
-        p = self.pose
+        return self.next_pose(self.pose, a)
+
+    def next_pose(self, p: Pose, a: int) -> tuple[Pose, str]:
+        """Where navigation action a leads from pose p, and '' or why it is refused."""
         if a < 4:
             # forward, back, left, right relative to the heading
-            rel = (0, 2, 1, 3)[a]
-            h = (p.heading + rel) % 4
-            di, dj = ((1, 0), (0, 1), (-1, 0), (0, -1))[h]
+            di, dj = _STEPS[(p.heading + (0, 2, 1, 3)[a]) % 4]
             i, j = p.i + di, p.j + dj
             if not (0 <= i < self._grid_free.shape[0] and 0 <= j < self._grid_free.shape[1]) \
                     or not self._grid_free[i, j]:
-                return p, f"blocked by {self._blocker(i, j)}"
+                return p, "blocked"
             return Pose(i, j, p.heading, p.pitch), ""
         if a == 4:
             return Pose(p.i, p.j, (p.heading + 1) % 4, p.pitch), ""
@@ -391,6 +399,10 @@ class KitchenSim:
         if not PITCH_RANGE[0] <= pitch <= PITCH_RANGE[1]:
             return p, "cannot look further " + ("up" if a == 6 else "down")
         return Pose(p.i, p.j, p.heading, pitch), ""
+
+    def _ahead(self, a: int) -> tuple[int, int]:
+        di, dj = _STEPS[(self.pose.heading + (0, 2, 1, 3)[a]) % 4]
+        return self.pose.i + di, self.pose.j + dj
 
     def _why_not(self, b: int, o: int) -> str:
         """'' if interaction b on object o can happen now (o visible and in reach), else why not."""
@@ -430,6 +442,8 @@ class KitchenSim:
         """Apply one action (already validated as an int in range)."""
         if action < NUM_NAV:
             pose, why = self._nav_target(action)
+            if why == "blocked":
+                why = f"blocked by {self._blocker(*self._ahead(action))}"
             if why:
                 return StepResult(False, why)
             self._set_pose(pose)
@@ -480,11 +494,20 @@ class KitchenSim:
         m, d = self.model, self.data
         target = self._place_point(o)
         body = self.obj_body[self.held]
+        quat = _quat_yaw_pitch(self.pose.yaw + math.pi / 2, 0.0)
+        if not OBJECTS[o - 1].surface:
+            # something longer than the receptacle is wide (a knife in a pot) goes in leaning
+            half = self.model.site_size[self.regions[o]][:2].min() * 0.9
+            length = self.half_length[body]
+            if length > half:
+                tilt = math.acos(half / length)
+                quat = _quat_yaw_pitch(self.pose.yaw + math.pi / 2, tilt)
+                target = target + np.array([0.0, 0.0, length * math.sin(tilt)])
         d.eq_active[self.weld[body]] = 0
         self._collide(body, True)
         a = self.qadr[body]
         d.qpos[a:a + 3] = target
-        d.qpos[a + 3:a + 7] = _quat_yaw_pitch(self.pose.yaw + math.pi / 2, 0.0)
+        d.qpos[a + 3:a + 7] = quat
         d.qvel[self.vadr[body]:self.vadr[body] + 6] = 0
         held = self.held
         self.held = 0

@@ -23,14 +23,14 @@
     <body name="trashcan" pos="0.3 0.75 0" euler="0 0 0"><include file="fixtures/trashcan.xml"/></body>
     <body name="table" pos="3.2 1.6 0" euler="0 0 0"><include file="fixtures/table.xml"/></body>
     <body name="lamp" pos="4.65 0.35 0" euler="0 0 0"><include file="fixtures/lamp.xml"/></body>
-    <body name="apple" pos="0.35 3.62 0.902" euler="0 0 0"><freejoint name="apple_joint"/><include file="objects/apple.xml"/></body>
+    <body name="apple" pos="1.25 3.62 0.902" euler="0 0 0"><freejoint name="apple_joint"/><include file="objects/apple.xml"/></body>
     <body name="bread" pos="3.1 1.82 0.752" euler="0 0 0"><freejoint name="bread_joint"/><include file="objects/bread.xml"/></body>
     <body name="tomato" pos="3.45 1.45 0.752" euler="0 0 0"><freejoint name="tomato_joint"/><include file="objects/tomato.xml"/></body>
     <body name="potato" pos="3.15 1.45 0.752" euler="0 0 20"><freejoint name="potato_joint"/><include file="objects/potato.xml"/></body>
     <body name="lettuce" pos="2.85 1.45 0.752" euler="0 0 0"><freejoint name="lettuce_joint"/><include file="objects/lettuce.xml"/></body>
-    <body name="spoon" pos="1.42 3.6 0.902" euler="0 0 90"><freejoint name="spoon_joint"/><include file="objects/spoon.xml"/></body>
-    <body name="fork" pos="1.56 3.6 0.902" euler="0 0 90"><freejoint name="fork_joint"/><include file="objects/fork.xml"/></body>
-    <body name="spatula" pos="1.27 3.6 0.902" euler="0 0 90"><freejoint name="spatula_joint"/><include file="objects/spatula.xml"/></body>
+    <body name="spoon" pos="1.5 3.6 0.902" euler="0 0 90"><freejoint name="spoon_joint"/><include file="objects/spoon.xml"/></body>
+    <body name="fork" pos="1.62 3.6 0.902" euler="0 0 90"><freejoint name="fork_joint"/><include file="objects/fork.xml"/></body>
+    <body name="spatula" pos="1.38 3.6 0.902" euler="0 0 90"><freejoint name="spatula_joint"/><include file="objects/spatula.xml"/></body>
     <body name="knife" pos="0.3 1.33 0.902" euler="0 0 90"><freejoint name="knife_joint"/><include file="objects/knife.xml"/></body>
     <body name="butterknife" pos="0.3 2.48 0.902" euler="0 0 90"><freejoint name="butterknife_joint"/><include file="objects/butterknife.xml"/></body>
     <body name="plate" pos="2.67 3.62 0.902" euler="0 0 0"><freejoint name="plate_joint"/><include file="objects/plate.xml"/></body>

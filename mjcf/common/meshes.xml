@@ -37,11 +37,13 @@
     <mesh name="counter_045_handles" file="counter_045_handles.stl"/>
     <mesh name="counter_220_handles" file="counter_220_handles.stl"/>
     <mesh name="sink_cabinet" file="sink_cabinet.stl"/>
+    <mesh name="sink_cabinet_handles" file="sink_cabinet_handles.stl"/>
     <mesh name="sink_top" file="sink_top.stl"/>
     <mesh name="sink_basin" file="sink_basin.stl"/>
     <mesh name="faucet" file="faucet.stl"/>
     <mesh name="faucet_water" file="faucet_water.stl"/>
     <mesh name="stove_body" file="stove_body.stl"/>
+    <mesh name="stove_window" file="stove_window.stl"/>
     <mesh name="stove_top" file="stove_top.stl"/>
     <mesh name="stove_burner" file="stove_burner.stl"/>
     <mesh name="stove_knob" file="stove_knob.stl"/>
