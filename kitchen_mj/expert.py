@@ -35,9 +35,16 @@ class Expert:
         cells = self.sim.free_cells()
         self.poses = [Pose(int(i), int(j), h, p) for i, j in cells for h in range(4)
                       for p in range(PITCH_RANGE[0], PITCH_RANGE[1] + 1)]
-        self.neighbours = {q: [(a, n) for a in range(NUM_NAV) for n, why in [self.sim.next_pose(q, a)] if not why]
-                           for q in self.poses}
+        self._graphs: dict[int, dict] = {}  # pose graph per held object: big things need room
         self.reset()
+
+    def neighbours(self, held: int) -> dict:
+        g = self._graphs.get(held)
+        if g is None:
+            g = self._graphs[held] = {
+                q: [(a, n) for a in range(NUM_NAV) for n, why in [self.sim.next_pose(q, a, held)] if not why]
+                for q in self.poses}
+        return g
 
     def reset(self):
         self.plan: list[int] = []
@@ -102,6 +109,7 @@ class Expert:
 
     def _search(self, target: np.ndarray) -> list[int]:
         start = self.sim.pose
+        graph = self.neighbours(self.sim.held)
         prev = {start: None}
         queue = collections.deque([start])
         while queue:
@@ -112,7 +120,7 @@ class Expert:
                     q, a = prev[q]
                     path.append(a)
                 return path[::-1]
-            for a, n in self.neighbours[q]:
+            for a, n in graph[q]:
                 if n not in prev:
                     prev[n] = (q, a)
                     queue.append(n)

@@ -7,9 +7,11 @@ MuJoCo reads ``MUJOCO_GL`` once, when ``mujoco`` is first imported, and Mesa rea
 
 from __future__ import annotations
 
+import atexit
 import ctypes
 import os
 import sys
+import weakref
 
 BACKENDS = {
     "egl": ("libEGL.so.1", "libEGL.so"),
@@ -36,17 +38,32 @@ def _loadable(lib: str) -> bool:
 
 def choose_backend() -> str:
     """Set MUJOCO_GL (unless the user did): egl if libEGL loads, else osmesa if libOSMesa does."""
-    if "MUJOCO_GL" in os.environ:
-        return os.environ["MUJOCO_GL"]
-    backend = next((b for b, libs in BACKENDS.items() if any(_loadable(x) for x in libs)), "egl")
-    if "mujoco" not in sys.modules:  # too late to matter once mujoco is imported
-        os.environ["MUJOCO_GL"] = backend
-        # single-threaded llvmpipe is 30-40 % faster on frames this small (PITFALLS.md)
-        os.environ.setdefault("LP_NUM_THREADS", "0")
-    return backend
+    if "mujoco" in sys.modules:  # too late to change anything once mujoco is imported
+        return os.environ.get("MUJOCO_GL", "")
+    value = os.environ.get("MUJOCO_GL")
+    if value is not None and value.lower() not in ("egl", "osmesa", "glfw"):
+        # mujoco itself would fail at import with a bare RuntimeError
+        raise RenderingUnavailable(f"MUJOCO_GL={value!r} is not a rendering backend. {HELP}")
+    # single-threaded llvmpipe is 30-40 % faster on frames this small (PITFALLS.md)
+    os.environ.setdefault("LP_NUM_THREADS", "0")
+    if "MUJOCO_GL" not in os.environ:
+        os.environ["MUJOCO_GL"] = next(
+            (b for b, libs in BACKENDS.items() if any(_loadable(x) for x in libs)), "egl")
+    return os.environ["MUJOCO_GL"]
 
 
 BACKEND = choose_backend()
+_LIVE: "weakref.WeakSet" = weakref.WeakSet()
+
+
+@atexit.register
+def _close_all():
+    # close GL contexts before the interpreter tears down the GL modules (OSMesa complains otherwise)
+    for r in list(_LIVE):
+        try:
+            r.close()
+        except Exception:
+            pass
 
 
 def make_renderer(model, height: int, width: int):
@@ -54,9 +71,14 @@ def make_renderer(model, height: int, width: int):
     import mujoco
 
     try:
-        return mujoco.Renderer(model, height=height, width=width)
+        r = mujoco.Renderer(model, height=height, width=width)
+        _LIVE.add(r)
+        return r
     except Exception as e:  # the GL layers raise many types: AttributeError, RuntimeError, FatalError
-        backend = os.environ.get("MUJOCO_GL", "(unset)")
+        backend = os.environ.get("MUJOCO_GL")
+        hint = "" if backend else (
+            " MUJOCO_GL is unset and mujoco was imported before kitchen_mj, so mujoco chose a windowed "
+            "backend: set MUJOCO_GL=egl (or osmesa) in the environment, or import kitchen_mj first.")
         raise RenderingUnavailable(
-            f"could not create an offscreen GL context with MUJOCO_GL={backend}: "
-            f"{type(e).__name__}: {e}. {HELP}") from e
+            f"could not create an offscreen GL context with MUJOCO_GL={backend or '(unset)'}: "
+            f"{type(e).__name__}: {e}.{hint} {HELP}") from e

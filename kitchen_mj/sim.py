@@ -37,18 +37,22 @@ MIN_PIXELS = 4  # an object is visible when it covers at least this many pixels
 SETTLE_STEPS = (25, 300)  # physics steps per settle chunk, and at most
 SETTLE_SPEED = 0.02  # m/s: at rest
 HOLD_OFFSET = np.array([0.0, 0.0, -0.03])  # held object's origin relative to the grip site, hand frame
+HOLD_QUAT = np.array([math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4)])  # held across the view
 
 ON_COLORS = {
     "faucet_water": None,  # shown by geom group, not colour
     "microwave_light": (1.0, 0.85, 0.35, 1.0),
+    "microwave_window_visual": (0.95, 0.8, 0.35, 1.0),  # the lit oven shows through the door
+    "coffee_machine_display": (0.1, 0.9, 0.3, 1.0),
     "toaster_slots_glow": (1.0, 0.45, 0.1, 1.0),
     "coffee_machine_led": (0.1, 1.0, 0.2, 1.0),
     "lamp_shade": (1.0, 0.95, 0.45, 1.0),
     "lamp_bulb": (1.0, 1.0, 0.7, 1.0),
 }
-BURNER_ON = (1.0, 0.25, 0.05, 1.0)
+BURNER_ON = (1.0, 0.25, 0.05, 1.0)  # glow rings and knobs of a burner that is on
 VISIBLE_GROUP, HIDDEN_GROUP = 2, 5
 _STEPS = ((1, 0), (0, 1), (-1, 0), (0, -1))  # grid step of headings east, north, west, south
+_IN_SLACK = np.array([0.0, 0.0, 0.01])
 _GEOM = int(mujoco.mjtObj.mjOBJ_GEOM)  # a plain int: comparing arrays to the enum is elementwise Python
 
 
@@ -163,6 +167,17 @@ class KitchenSim:
             gs = self.body_collision[b]
             self.half_length[b] = float(max(abs(m.geom_pos[g][0]) + (m.geom_size[g][0] if m.geom_type[g] ==
                                             mujoco.mjtGeom.mjGEOM_BOX else m.geom_rbound[g]) for g in gs))
+        # where each movable body's collision geoms would be, in the head frame, while held
+        hand = m.body_pos[self.hand_body]
+        rel = m.site_pos[self.grip_site] + HOLD_OFFSET
+        Rrel = np.zeros(9)
+        mujoco.mju_quat2Mat(Rrel, HOLD_QUAT)
+        Rrel = Rrel.reshape(3, 3)
+        self._held_pts = {b: hand + rel + m.geom_pos[gs] @ Rrel.T for b, gs in self.body_collision.items()}
+        self._held_r = {b: m.geom_rbound[gs] for b, gs in self.body_collision.items()}
+        # horizontal radius of each movable body around its origin
+        self.footprint = {b: float(max(np.hypot(*m.geom_pos[g][:2]) + m.geom_rbound[g] for g in gs))
+                          for b, gs in self.body_collision.items()}
         self.weld = {}
         for e in range(m.neq):
             name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_EQUALITY, e)
@@ -192,7 +207,7 @@ class KitchenSim:
         m, d = self.model, self.data
         mujoco.mj_forward(m, d)
         nx, ny = int(ROOM[0] / GRID) + 1, int(ROOM[1] / GRID) + 1
-        boxes = []
+        boxes, boxes3 = [], []
         for g in range(m.ngeom):
             if m.geom_bodyid[g] == 0 or m.geom_group[g] != 3 or m.body_mocapid[m.geom_bodyid[g]] >= 0:
                 continue
@@ -200,9 +215,13 @@ class KitchenSim:
                 continue
             half = np.abs(d.geom_xmat[g].reshape(3, 3)) @ m.geom_size[g]
             lo, hi = d.geom_xpos[g] - half, d.geom_xpos[g] + half
+            boxes3.append((lo, hi, m.geom_bodyid[g]))
             if hi[2] > 0.0 and lo[2] < 1.8:
                 boxes.append((lo[:2], hi[:2], m.geom_bodyid[g]))
         self._obstacles = boxes
+        self._box_lo = np.array([b[0] for b in boxes3])
+        self._box_hi = np.array([b[1] for b in boxes3])
+        self._box_body = np.array([b[2] for b in boxes3])
         free = np.zeros((nx, ny), dtype=bool)
         for i in range(nx):
             for j in range(ny):
@@ -242,9 +261,7 @@ class KitchenSim:
         if pose is None:
             i, j = self._free_list[rng.integers(len(self._free_list))]
             pose = Pose(int(i), int(j), int(rng.integers(4)), START_PITCH)
-        elif not self._grid_free[pose.i, pose.j]:
-            raise ValueError(f"start pose {pose} is not on a free cell")
-        self._set_pose(pose)
+        self.set_pose(pose)
 
     def _reset_state(self):
         self.held = 0
@@ -256,6 +273,15 @@ class KitchenSim:
         self.obj_body = {o.id: self.model.body(o.bodies[0]).id for o in OBJECTS}
         for e in self.weld.values():
             self.data.eq_active[e] = 0
+
+    def set_pose(self, pose: Pose):
+        """Put the base at a pose on a free cell (the held object comes along); for tools and tests."""
+        if not (0 <= pose.i < self._grid_free.shape[0] and 0 <= pose.j < self._grid_free.shape[1]) \
+                or not self._grid_free[pose.i, pose.j]:
+            raise ValueError(f"pose {pose} is not on a free cell")
+        if not PITCH_RANGE[0] <= pose.pitch <= PITCH_RANGE[1] or pose.heading not in range(4):
+            raise ValueError(f"pose {pose}: heading must be 0..3 and pitch {PITCH_RANGE[0]}..{PITCH_RANGE[1]}")
+        self._set_pose(pose)
 
     def _set_pose(self, pose: Pose):
         d = self.data
@@ -321,7 +347,8 @@ class KitchenSim:
             c = self.data.site_xpos[s]
             R = self.data.site_xmat[s].reshape(3, 3)
             local = R.T @ (p - c)
-            if np.all(np.abs(local) <= self.model.site_size[s]):
+            # 1 cm of slack below: a thing resting on a top sits a hair into it
+            if np.all(np.abs(local) <= self.model.site_size[s] + _IN_SLACK):
                 return True
         return False
 
@@ -330,6 +357,7 @@ class KitchenSim:
         """The current egocentric frame (rgb, per-pixel ids, visible ids), rendered or cached."""
         if self._frame is not None:
             return self._frame
+        self._in_reach = None
         key = (self.pose, self.history)
         f = self._cache.get(key)
         if f is None:
@@ -364,8 +392,11 @@ class KitchenSim:
 
     def visible_in_reach(self) -> np.ndarray:
         """Ids (sorted) of interactable objects visible in the current frame and within reach."""
-        vis = self.frame().visible
-        return np.array([o for o in vis if self.distance(int(o)) <= REACH], dtype=np.int64)
+        f = self.frame()
+        if self._in_reach is None:
+            self._in_reach = np.array([o for o in f.visible if self.distance(int(o)) <= REACH], dtype=np.int64)
+            self._in_reach.flags.writeable = False
+        return self._in_reach
 
     # ---------------------------------------------------------------- actions
     def action_mask(self) -> np.ndarray:
@@ -379,10 +410,18 @@ class KitchenSim:
         return mask
 
     def _nav_target(self, a: int) -> tuple[Pose, str]:
-        return self.next_pose(self.pose, a)
+        return self.next_pose(self.pose, a, self.held)
 
-    def next_pose(self, p: Pose, a: int) -> tuple[Pose, str]:
-        """Where navigation action a leads from pose p, and '' or why it is refused."""
+    def next_pose(self, p: Pose, a: int, held: int = 0) -> tuple[Pose, str]:
+        """Where navigation action a leads from pose p, and '' or why it is refused (also when the
+        object `held` would hit something on the way there)."""
+        q, why = self._next_pose(p, a)
+        if why or not held:
+            return q, why
+        hit = self.held_hits(q, self.obj_body[held])
+        return (p, f"the held {OBJECTS[held - 1].name} would hit the {hit}") if hit else (q, "")
+
+    def _next_pose(self, p: Pose, a: int) -> tuple[Pose, str]:
         if a < 4:
             # forward, back, left, right relative to the heading
             di, dj = _STEPS[(p.heading + (0, 2, 1, 3)[a]) % 4]
@@ -400,6 +439,26 @@ class KitchenSim:
             return p, "cannot look further " + ("up" if a == 6 else "down")
         return Pose(p.i, p.j, p.heading, pitch), ""
 
+    def held_hits(self, pose: Pose, body: int) -> str:
+        """'' if `body`, held in the hand at `pose`, stays clear of walls, floor and fixtures;
+        else what it would run into. Held things do not collide in the physics, so this keeps
+        them from passing through the kitchen."""
+        yaw, pitch = pose.yaw, math.radians(pose.pitch * PITCH_STEP)
+        cy, sy, cp, sp = math.cos(yaw), math.sin(yaw), math.cos(pitch), math.sin(pitch)
+        R = np.array([[cy * cp, -sy, cy * sp], [sy * cp, cy, sy * sp], [-sp, 0.0, cp]])  # Rz(yaw) @ Ry(pitch)
+        x, y = pose.xy
+        c = np.array([x, y, EYE_HEIGHT]) + self._held_pts[body] @ R.T
+        r = self._held_r[body]
+        if ((c[:, 0] < r) | (c[:, 0] > ROOM[0] - r) | (c[:, 1] < r) | (c[:, 1] > ROOM[1] - r)).any():
+            return "wall"
+        if (c[:, 2] < r).any():
+            return "floor"
+        gap = np.maximum(np.maximum(self._box_lo[None] - c[:, None], 0), c[:, None] - self._box_hi[None])
+        hit = ((gap * gap).sum(axis=2) < (r * r)[:, None]).any(axis=0)
+        if hit.any():
+            return mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_BODY, int(self._box_body[np.argmax(hit)]))
+        return ""
+
     def _ahead(self, a: int) -> tuple[int, int]:
         di, dj = _STEPS[(self.pose.heading + (0, 2, 1, 3)[a]) % 4]
         return self.pose.i + di, self.pose.j + dj
@@ -413,6 +472,9 @@ class KitchenSim:
                 return f"{spec.name} cannot be picked up"
             if self.held:
                 return f"already holding {OBJECTS[self.held - 1].name}"
+            hit = self.held_hits(self.pose, self.obj_body[o])
+            if hit:
+                return f"no room to hold the {spec.name} here: it would hit the {hit}"
             return ""
         if name == "place":
             if not self.held:
@@ -474,9 +536,7 @@ class KitchenSim:
         grip = m.site_pos[self.grip_site] + HOLD_OFFSET
         m.eq_data[e, 0:3] = 0.0
         m.eq_data[e, 3:6] = grip
-        q = np.empty(4)
-        mujoco.mju_axisAngle2Quat(q, np.array([0.0, 0.0, 1.0]), math.pi / 2)
-        m.eq_data[e, 6:10] = q
+        m.eq_data[e, 6:10] = HOLD_QUAT
         m.eq_data[e, 10] = 1.0
         d.eq_active[e] = 1
         self._collide(body, False)
@@ -494,6 +554,7 @@ class KitchenSim:
         m, d = self.model, self.data
         target = self._place_point(o)
         body = self.obj_body[self.held]
+        target[2] = self._drop_height(target, body)
         quat = _quat_yaw_pitch(self.pose.yaw + math.pi / 2, 0.0)
         if not OBJECTS[o - 1].surface:
             # something longer than the receptacle is wide (a knife in a pot) goes in leaning
@@ -530,14 +591,36 @@ class KitchenSim:
             hit = d.cam_xpos[self.cam_id].copy()
         sites = self.counter_regions if o == world.OBJECT_IDS["counter"] else [self.regions[o]]
         best = None
-        for s in sites:
+        for s in sites:  # clamp onto each top, in the site's own frame (a site may be rotated)
             c, half = d.site_xpos[s], self.model.site_size[s]
+            R = d.site_xmat[s].reshape(3, 3)
+            local = R.T @ (hit - c)
             margin = np.minimum(0.08, half[:2])
-            xy = np.clip(hit[:2], c[:2] - half[:2] + margin, c[:2] + half[:2] - margin)
-            gap = float(np.linalg.norm(xy - hit[:2]))
+            local[:2] = np.clip(local[:2], -half[:2] + margin, half[:2] - margin)
+            local[2] = -half[2] + 0.005
+            spot = c + R @ local
+            gap = float(np.linalg.norm(spot[:2] - hit[:2]))
             if best is None or gap < best[0]:
-                best = (gap, np.array([xy[0], xy[1], c[2] - half[2] + 0.005]))
+                best = (gap, spot)
         return best[1]
+
+    def _drop_height(self, target: np.ndarray, body: int) -> float:
+        """The height to let `body` go from at `target`: on top of whatever already lies there,
+        so that nothing starts inside anything else (deep overlaps make physics explode)."""
+        d, m = self.data, self.model
+        reach = self.footprint[body]
+        z = target[2]
+        for b in self.free_bodies:
+            if b == body:
+                continue
+            gs = self.body_collision[b]
+            c, r = d.geom_xpos[gs], m.geom_rbound[gs]
+            near = np.hypot(c[:, 0] - target[0], c[:, 1] - target[1]) < reach + r
+            if near.any():
+                top = float((c[near, 2] + r[near]).max())
+                if top > z and top - z < 0.5:  # only things resting in or on the receptacle
+                    z = top + 0.005
+        return z
 
     def _ray_hit(self, u: int, v: int) -> np.ndarray | None:
         d = self.data
@@ -604,6 +687,10 @@ class KitchenSim:
                 break
         d.qvel[:] = 0
         mujoco.mj_forward(m, d)
+        out = [b for b in self.free_bodies if d.xpos[b][2] > -1.0 and not (
+            -0.05 <= d.xpos[b][0] <= ROOM[0] + 0.05 and -0.05 <= d.xpos[b][1] <= ROOM[1] + 0.05 and d.xpos[b][2] > -0.05)]
+        if out:
+            return f"{self.model.body(out[0]).name} left the room"
         if self.held:
             self._carry()
         mujoco.mj_camlight(m, d)

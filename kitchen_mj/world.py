@@ -66,7 +66,7 @@ def _thing(i, name, kind, *extra, region=None):
 def _burner(i, where):
     return ObjectSpec(i, f"stove_burner_{where}", "appliance", frozenset({TURN}), ("stove",),
                       geom_prefixes=(f"stove_burner_{where}", f"stove_knob_{where}"),
-                      state_geoms=(f"stove_burner_{where}_glow",))
+                      state_geoms=(f"stove_burner_{where}_glow", f"stove_knob_{where}_visual"))
 
 
 OBJECTS: tuple[ObjectSpec, ...] = (
@@ -92,10 +92,10 @@ OBJECTS: tuple[ObjectSpec, ...] = (
     _burner(20, "front_right"),
     _burner(21, "back_left"),
     _burner(22, "back_right"),
-    ObjectSpec(23, "microwave", "appliance", frozenset({TURN}), ("microwave",), state_geoms=("microwave_light",)),
+    ObjectSpec(23, "microwave", "appliance", frozenset({TURN}), ("microwave",), state_geoms=("microwave_light", "microwave_window_visual")),
     ObjectSpec(24, "toaster", "appliance", frozenset({TURN}), ("toaster",), state_geoms=("toaster_slots_glow",)),
     ObjectSpec(25, "coffee_machine", "appliance", frozenset({TOGGLE}), ("coffee_machine",),
-               state_geoms=("coffee_machine_led",)),
+               state_geoms=("coffee_machine_led", "coffee_machine_display")),
     ObjectSpec(26, "lamp", "appliance", frozenset({TOGGLE}), ("lamp",), state_geoms=("lamp_shade", "lamp_bulb")),
     ObjectSpec(27, "counter", "receptacle", frozenset({RECEPTACLE}),
                ("counter_back_left", "counter_back_middle", "counter_back_right", "counter_left"),

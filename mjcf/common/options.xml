@@ -1,8 +1,9 @@
 <mujoco>
   <compiler angle="degree" meshdir="../assets/meshes" texturedir="../assets/textures" autolimits="true"/>
   <option timestep="0.004" integrator="implicitfast">
-    <!-- we end the episode ourselves on a physics warning; MuJoCo must never reset state silently -->
-    <flag autoreset="disable"/>
+    <!-- we end the episode ourselves on a physics warning (MuJoCo must never reset state silently);
+         bodies at rest sleep, so settling after a place costs ~4 ms instead of ~19 -->
+    <flag autoreset="disable" sleep="enable"/>
   </option>
   <size memory="16M"/>
   <statistic extent="4" center="2.5 2 1"/>

@@ -1,0 +1,365 @@
+"""KitchenSim end to end: real MuJoCo, real rendering. Every move and interaction, the oracle ids,
+10,000 random actions, determinism, reset and bad input."""
+
+import os
+import subprocess
+import sys
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from kitchen_mj import world  # noqa: E402
+from kitchen_mj.core import KitchenCore, check_action  # noqa: E402
+from kitchen_mj.sim import MIN_PIXELS, PITCH_RANGE, REACH, KitchenSim, Pose  # noqa: E402
+from kitchen_mj.world import NUM_ACTIONS, NUM_OBJECTS, OBJECTS, action_index, object_by_name  # noqa: E402
+
+ID = {o.name: o.id for o in OBJECTS}
+
+
+@pytest.fixture(scope="module")
+def sim():
+    s = KitchenSim()
+    yield s
+    s.close()
+
+
+def all_poses(sim):
+    return [Pose(int(i), int(j), h, p) for i, j in sim.free_cells() for h in range(4)
+            for p in range(PITCH_RANGE[0], PITCH_RANGE[1] + 1)]
+
+
+def go_where_visible(sim, oid):
+    """Put the base at the first pose (in a fixed order) where oid is visible and within reach."""
+    for p in all_poses(sim):
+        sim.set_pose(p)
+        if oid in sim.visible_in_reach():
+            return p
+    raise AssertionError(f"no pose shows {OBJECTS[oid - 1].name} within reach")
+
+
+def go_where_best_seen(sim, oid):
+    """Put the base at the nearby pose where oid covers the most pixels, within reach."""
+    c = sim.object_position(oid) if OBJECTS[oid - 1].has(world.PICKUP) else sim._fixed_boxes[oid][0].mean(0)
+    best = None
+    for p in all_poses(sim):
+        if np.hypot(p.xy[0] - c[0], p.xy[1] - c[1]) < 1.6 and p.pitch in (0, 1):
+            sim.set_pose(p)
+            n = int((sim.frame().ids == oid).sum())
+            if oid in sim.visible_in_reach() and (best is None or n > best[0]):
+                best = (n, p)
+    assert best is not None, OBJECTS[oid - 1].name
+    sim.set_pose(best[1])
+    return best[1]
+
+
+def do(sim, interaction, name):
+    r = sim.step(action_index(interaction, name))
+    assert r.ok, r.reason
+    assert not r.physics_error
+    return r
+
+
+def hand_relative(sim, body):
+    d = sim.data
+    R = d.xmat[sim.hand_body].reshape(3, 3)
+    return R.T @ (d.xpos[body] - d.xpos[sim.hand_body]), R.T @ d.xmat[body].reshape(3, 3)
+
+
+def test_pickup_then_the_object_follows_every_move_turn_and_look(sim):
+    sim.reset(np.random.default_rng(0))
+    go_where_visible(sim, ID["spoon"])
+    do(sim, "pickup", "spoon")
+    body = sim.obj_body[ID["spoon"]]
+    assert sim.held == ID["spoon"] and sim.data.eq_active[sim.weld[body]]
+    assert not sim.model.geom_contype[sim.body_collision[body]].any()  # carried things do not collide
+    pos0, rot0 = hand_relative(sim, body)
+    moved = 0
+    for a in (1, 4, 7, 1, 5, 6, 6, 0, 4, 4, 3, 2, 7):
+        before = sim.data.xpos[body].copy()
+        if sim.step(a).ok:
+            moved += not np.allclose(before, sim.data.xpos[body])
+        pos, rot = hand_relative(sim, body)
+        np.testing.assert_allclose(pos, pos0, atol=1e-9)
+        np.testing.assert_allclose(rot, rot0, atol=1e-9)
+        assert ID["spoon"] in sim.frame().visible, "the held spoon is drawn in the hand"
+    assert moved >= 8
+
+
+@pytest.mark.parametrize("receptacle", ["plate", "pot", "pan", "sink", "trashcan", "counter", "table"])
+def test_placed_object_rests_inside_its_receptacle(sim, receptacle):
+    sim.reset(np.random.default_rng(1))
+    go_where_visible(sim, ID["potato"])
+    do(sim, "pickup", "potato")
+    go_where_visible(sim, ID[receptacle])
+    r = do(sim, "place", receptacle)
+    assert r.event == ("place", ID["potato"], ID[receptacle])
+    assert sim.held == 0 and not sim.data.eq_active.any()
+    assert sim.is_in(ID["potato"], ID[receptacle])
+    body = sim.obj_body[ID["potato"]]
+    rest = sim.data.xpos[body].copy()
+    mujoco.mj_step(sim.model, sim.data, nstep=250)  # one more second: it stays put
+    assert np.linalg.norm(sim.data.xpos[body] - rest) < 2e-3
+    assert np.abs(sim.data.qvel).max() < 0.05
+
+
+def test_long_object_leans_into_a_pot(sim):
+    sim.reset(np.random.default_rng(2))
+    go_where_visible(sim, ID["knife"])
+    do(sim, "pickup", "knife")
+    go_where_visible(sim, ID["pot"])
+    do(sim, "place", "pot")
+    assert sim.is_in(ID["knife"], ID["pot"])
+
+
+def test_slice_needs_a_cutter_and_the_object_stays_sliced(sim):
+    sim.reset(np.random.default_rng(3))
+    go_where_visible(sim, ID["bread"])
+    r = sim.step(action_index("slice", "bread"))
+    assert not r.ok and "knife" in r.reason  # nothing in hand
+    whole = sim.obj_body[ID["bread"]]
+    go_where_visible(sim, ID["butterknife"])
+    do(sim, "pickup", "butterknife")
+    go_where_visible(sim, ID["bread"])
+    where = sim.data.xpos[whole].copy()
+    do(sim, "slice", "bread")
+    pieces = sim.obj_body[ID["bread"]]
+    assert pieces != whole and sim.sliced[ID["bread"]] and sim.sliced_with[ID["bread"]] == ID["butterknife"]
+    assert np.linalg.norm(sim.data.xpos[pieces][:2] - where[:2]) < 0.03, "slices lie where the loaf was"
+    assert sim.data.xpos[whole][2] < -1.0, "the whole loaf is gone from the room"
+    # the slices render, and their pixels carry the bread's id
+    geoms = sim.frame().ids == ID["bread"]
+    assert geoms.sum() >= MIN_PIXELS
+    for _ in range(5):
+        sim.step(4)
+    assert sim.sliced[ID["bread"]]
+    go_where_visible(sim, ID["bread"])
+    r = sim.step(action_index("slice", "bread"))
+    assert not r.ok and "already sliced" in r.reason
+    mujoco.mj_step(sim.model, sim.data, nstep=100)
+    assert sim.sliced[ID["bread"]] and sim.data.xpos[whole][2] < -1.0
+
+
+APPLIANCES = [o for o in OBJECTS if o.has(world.TOGGLE) or o.has(world.TURN)]
+
+
+@pytest.mark.parametrize("spec", APPLIANCES, ids=lambda o: o.name)
+def test_appliance_changes_state_and_look(sim, spec):
+    on, off = ("toggle_on", "toggle_off") if spec.has(world.TOGGLE) else ("turn_on", "turn_off")
+    sim.reset(np.random.default_rng(4))
+    go_where_best_seen(sim, spec.id)
+    before = sim.frame().rgb.copy()
+    do(sim, on, spec.name)
+    assert sim.on[spec.id]
+    after = sim.frame().rgb
+    assert (after != before).any(axis=2).sum() >= 3, "turning it on must change how it looks"
+    mask = sim.action_mask()
+    assert not mask[action_index(on, spec.name)] and mask[action_index(off, spec.name)]
+    wrong = ("turn_on" if on == "toggle_on" else "toggle_on")
+    assert not sim.step(action_index(wrong, spec.name)).ok
+    do(sim, off, spec.name)
+    assert not sim.on[spec.id]
+    np.testing.assert_array_equal(sim.frame().rgb, before)
+
+
+def test_visible_ids_agree_with_an_independent_segmentation_render(sim):
+    rng = np.random.default_rng(5)
+    sim.reset(rng)
+    m = sim.model
+    renderer = mujoco.Renderer(m, 84, 84)
+    renderer.enable_segmentation_rendering()
+    # map geoms to objects by name, independently of the sim's own tables
+    by_name = np.zeros(m.ngeom, dtype=int)
+    for g in range(m.ngeom):
+        gname = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g)
+        bname = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, m.geom_bodyid[g])
+        for o in OBJECTS:
+            if o.geom_prefixes:
+                if gname.startswith(o.geom_prefixes):
+                    by_name[g] = o.id
+            elif bname in o.bodies:
+                by_name[g] = o.id
+    poses = all_poses(sim)
+    seen = set()
+    for k in rng.choice(len(poses), 60, replace=False):
+        sim.set_pose(poses[k])
+        renderer.update_scene(sim.data, camera="egocentric")
+        seg = renderer.render()
+        ids = np.where((seg[:, :, 1] == int(mujoco.mjtObj.mjOBJ_GEOM)) & (seg[:, :, 0] >= 0),
+                       by_name[np.clip(seg[:, :, 0], 0, None)], 0)
+        np.testing.assert_array_equal(sim.frame().ids, ids)
+        counts = np.bincount(ids.ravel(), minlength=NUM_OBJECTS + 1)
+        np.testing.assert_array_equal(sim.frame().visible, np.flatnonzero(counts[1:] >= MIN_PIXELS) + 1)
+        reach = sim.visible_in_reach()
+        assert set(reach) <= set(sim.frame().visible)
+        assert all(sim.distance(int(o)) <= REACH for o in reach)
+        seen.update(reach.tolist())
+    renderer.close()
+    assert len(seen) >= 10
+
+
+def test_interaction_needs_visibility_and_reach(sim):
+    sim.reset(np.random.default_rng(6), pose=Pose(17, 2, 1, 1))  # near the lamp, far from the stove
+    qpos = sim.data.qpos.copy()
+    r = sim.step(action_index("turn_on", "stove_burner_front_left"))
+    assert not r.ok and "not visible" in r.reason
+    # the table is in view from afar, but not within reach
+    far = next(p for p in all_poses(sim) if not sim.set_pose(p) and ID["table"] in sim.frame().visible
+               and ID["table"] not in sim.visible_in_reach())
+    assert sim.pose == far and sim.distance(ID["table"]) > REACH
+    do_pick = sim.step(action_index("place", "table"))
+    assert not do_pick.ok and "out of reach" in do_pick.reason
+    np.testing.assert_array_equal(sim.data.qpos, qpos)
+
+
+def test_blocked_move_is_refused_and_reported(sim):
+    sim.reset(np.random.default_rng(7), pose=Pose(4, 12, 1, 1))  # facing the sink
+    p = sim.pose
+    r = sim.step(0)
+    assert not r.ok and r.reason.startswith("blocked by")
+    assert sim.pose == p
+    sim.set_pose(Pose(4, 12, 1, PITCH_RANGE[1]))
+    assert not sim.step(7).ok  # cannot look further down
+
+
+def test_random_actions_keep_the_world_sound():
+    sim = KitchenSim()
+    rng = np.random.default_rng(8)
+    sim.reset(rng)
+    storage = {b for b in sim.sliced_body.values()}
+    for k in range(10_000):
+        if k % 150 == 0:
+            sim.reset(rng)
+            storage = set(sim.sliced_body.values())
+        mask = sim.action_mask()
+        a = int(rng.choice(np.flatnonzero(mask))) if rng.random() < 0.8 else int(rng.integers(NUM_ACTIONS))
+        r = sim.step(a)
+        assert r.ok == mask[a], (world.describe_action(a), r.reason)
+        assert not r.physics_error, r.physics_error
+        if r.event and r.event[0] == "slice":
+            storage.discard(sim.obj_body[r.event[1]])
+            storage.add(sim.model.body(OBJECTS[r.event[1] - 1].name).id)
+        d = sim.data
+        assert np.isfinite(d.qpos).all() and not d.warning.number.any()
+        for b in sim.free_bodies:
+            x, y, z = d.xpos[b]
+            if b in storage:
+                assert z < -1.5
+            else:
+                assert -0.01 <= x <= 5.01 and -0.01 <= y <= 4.01 and z > -0.01, (k, sim.model.body(b).name, d.xpos[b])
+    sim.close()
+
+
+def _episode(sim, seed, steps=300):
+    rng = np.random.default_rng(seed)
+    sim.reset(rng)
+    frames = []
+    for _ in range(steps):
+        sim.step(int(rng.choice(np.flatnonzero(sim.action_mask()))))
+        frames.append(sim.frame().rgb.copy())
+    return np.stack(frames), sim.data.qpos.copy(), sim.pose
+
+
+def test_same_seed_same_actions_same_frames_bit_for_bit():
+    a, b = KitchenSim(frame_cache=0), KitchenSim(frame_cache=4096)
+    fa, qa, pa = _episode(a, 11)
+    fb, qb, pb = _episode(b, 11)
+    fb2, qb2, pb2 = _episode(b, 11)  # again on the same sim: the cache serves many frames now
+    for f, q, p in ((fb, qb, pb), (fb2, qb2, pb2)):
+        np.testing.assert_array_equal(fa, f)
+        np.testing.assert_array_equal(qa, q)
+        assert pa == p
+    a.close()
+    b.close()
+
+
+def test_reset_restores_the_canonical_layout_without_rebuilding(sim):
+    model = sim.model
+    sim.reset(np.random.default_rng(12))
+    q0, rgba0, group0 = sim.data.qpos.copy(), model.geom_rgba.copy(), model.geom_group.copy()
+    go_where_visible(sim, ID["faucet"])
+    do(sim, "toggle_on", "faucet")
+    go_where_visible(sim, ID["apple"])
+    do(sim, "pickup", "apple")
+    go_where_visible(sim, ID["sink"])
+    do(sim, "place", "sink")
+    assert not np.array_equal(sim.data.qpos, q0)
+    sim.reset(np.random.default_rng(13))
+    assert sim.model is model
+    np.testing.assert_array_equal(sim.data.qpos, q0)
+    np.testing.assert_array_equal(model.geom_rgba, rgba0)
+    np.testing.assert_array_equal(model.geom_group, group0)
+    assert sim.held == 0 and not any(sim.on.values()) and not any(sim.sliced.values())
+    assert not sim.data.eq_active.any()
+
+
+def test_start_pose_is_drawn_from_free_cells_by_the_seed(sim):
+    poses = []
+    for seed in range(8):
+        sim.reset(np.random.default_rng(seed))
+        poses.append(sim.pose)
+        assert sim._grid_free[sim.pose.i, sim.pose.j]
+    sim.reset(np.random.default_rng(3))
+    assert sim.pose == poses[3]
+    assert len(set(poses)) >= 6
+
+
+@pytest.mark.parametrize("bad", [True, False, np.bool_(True), 1.0, 3.5, -1, NUM_ACTIONS, 10**9, "1", None, [1],
+                                 np.float32(2)])
+def test_bad_action_raises_naming_the_range_and_changes_nothing(bad):
+    core = KitchenCore(split="train", task="pickup apple")
+    core.reset(np.random.default_rng(0))
+    q, pose, rgb = core.sim.data.qpos.copy(), core.sim.pose, core.sim.frame().rgb.copy()
+    with pytest.raises(ValueError, match=rf"\[0, {NUM_ACTIONS - 1}\]"):
+        core.step(bad)
+    np.testing.assert_array_equal(core.sim.data.qpos, q)
+    assert core.sim.pose == pose and core.steps == 0
+    np.testing.assert_array_equal(core.sim.frame().rgb, rgb)
+    core.close()
+
+
+def test_numpy_integer_actions_are_accepted():
+    assert check_action(np.int64(3)) == 3 and check_action(np.array(5)) == 5 and check_action(np.uint8(0)) == 0
+
+
+def test_physics_trouble_ends_the_episode_instead_of_a_silent_reset():
+    core = KitchenCore(split="train", task="place apple in plate")
+    core.reset(np.random.default_rng(0))
+    sim = core.sim
+    go_where_visible(sim, ID["apple"])
+    core.step(action_index("pickup", "apple"))
+    go_where_visible(sim, ID["plate"])
+    lettuce = sim.obj_body[ID["lettuce"]]
+    sim.data.qvel[sim.vadr[lettuce]] = np.nan  # something goes badly wrong somewhere in the room
+    obs, reward, terminated, truncated, info = core.step(action_index("place", "plate"))
+    assert truncated and not terminated
+    assert "physics_error" in info and info["physics_error"]
+    with pytest.raises(RuntimeError, match="reset"):
+        core.step(0)
+    core.close()
+
+
+def test_bad_gl_backend_names_both_backends():
+    out = subprocess.run([sys.executable, "-c", "import kitchen_mj"], env={**os.environ, "MUJOCO_GL": "nonsense"},
+                         capture_output=True, text=True)
+    assert out.returncode != 0
+    assert "MUJOCO_GL=egl" in out.stderr and "MUJOCO_GL=osmesa" in out.stderr and "libosmesa6" in out.stderr
+
+
+def test_osmesa_renders_the_same_frame_as_egl():
+    code = ("import kitchen_mj, numpy as np, sys\n"
+            "from kitchen_mj.sim import KitchenSim, Pose\n"
+            "s = KitchenSim(); s.reset(np.random.default_rng(0), pose=Pose(8, 12, 1, 1))\n"
+            "sys.stdout.write(s.frame().rgb.tobytes().hex())\n")
+    frames = {}
+    for backend in ("egl", "osmesa"):
+        env = {k: v for k, v in os.environ.items() if k != "PYOPENGL_PLATFORM"}  # set by mujoco in this process
+        out = subprocess.run([sys.executable, "-c", code], env={**env, "MUJOCO_GL": backend},
+                             capture_output=True, text=True, timeout=120)
+        assert out.returncode == 0, out.stderr
+        frames[backend] = np.frombuffer(bytes.fromhex(out.stdout), np.uint8).reshape(84, 84, 3)
+    assert frames["egl"].std() > 10
+    # both are Mesa's llvmpipe here; allow tiny rasteriser differences
+    assert np.mean(frames["egl"] != frames["osmesa"]) < 0.01
