@@ -1,0 +1,425 @@
+"""The gymnasium adapter ``kitchen_mj/Kitchen-v0``: seeding and determinism, observation spaces
+and memory, gymnasium's own checker, split leakage, and bad input."""
+
+from __future__ import annotations
+
+import warnings
+
+import gymnasium
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import kitchen_mj
+from kitchen_mj import language, tasks as tasks_mod
+from kitchen_mj.core import MAX_INSTRUCTION_CHARS, KitchenCore
+from kitchen_mj.envs import KitchenEnv
+from kitchen_mj.world import NUM_ACTIONS, NUM_NAV
+
+ENV_ID = kitchen_mj.ENV_ID
+TAG = {t.name: t.tag for t in kitchen_mj.TASKS}
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = gymnasium.make(ENV_ID)
+    yield e
+    e.close()
+
+
+@pytest.fixture(scope="module")
+def env_pair():
+    """Two independent envs, for same-seed comparisons across instances."""
+    a, b = gymnasium.make(ENV_ID), gymnasium.make(ENV_ID)
+    yield a, b
+    a.close()
+    b.close()
+
+
+def assert_obs_equal(a: dict, b: dict):
+    assert a.keys() == b.keys()
+    for k in a:
+        if isinstance(a[k], np.ndarray):
+            assert a[k].dtype == b[k].dtype and a[k].shape == b[k].shape, k
+            assert a[k].tobytes() == b[k].tobytes(), k  # bit for bit
+        else:
+            assert type(a[k]) is type(b[k]) and a[k] == b[k], k
+
+
+def assert_info_equal(a: dict, b: dict):
+    assert a.keys() == b.keys()
+    for k in a:
+        if isinstance(a[k], np.ndarray):
+            assert np.array_equal(a[k], b[k]) and a[k].dtype == b[k].dtype, k
+        else:
+            assert a[k] == b[k], k
+
+
+def rollout(e, seed: int, steps: int, action_seed: int):
+    """reset(seed) then `steps` actions drawn from the action mask (the episode restarts with the
+    next seed when it ends); returns every (obs, reward, terminated, truncated, info)."""
+    rng = np.random.default_rng(action_seed)
+    obs, info = e.reset(seed=seed)
+    out = [(obs, None, False, False, info)]
+    for _ in range(steps):
+        obs, r, term, trunc, info = e.step(int(rng.choice(np.flatnonzero(info["action_mask"]))))
+        out.append((obs, r, term, trunc, info))
+        if term or trunc:
+            seed += 1
+            obs, info = e.reset(seed=seed)
+            out.append((obs, None, False, False, info))
+    return out
+
+
+# ------------------------------------------------------------------ seeding and determinism
+
+@pytest.mark.parametrize("seed", [0, 1, 123])
+def test_reset_same_seed_same_start(env, seed):
+    o1, i1 = env.reset(seed=seed)
+    env.step(0)  # move on, so the second reset must really restore the start
+    o2, i2 = env.reset(seed=seed)
+    assert_obs_equal(o1, o2)
+    check_step_memory(o1, o2, i2)
+    assert_info_equal(i1, i2)
+
+
+def test_start_varies_with_seed(env):
+    starts = []
+    for seed in range(8):
+        obs, info = env.reset(seed=seed)
+        starts.append((env.unwrapped.core.sim.pose, obs["instruction"], info["task"], obs["rgb"].tobytes()))
+    for k, what in enumerate(("pose", "instruction", "task", "rgb")):
+        assert len({s[k] for s in starts}) >= 4, f"{what} hardly varies over 8 seeds"
+
+
+@pytest.mark.parametrize("seed", [0, 7])
+def test_same_seed_same_actions_bit_identical(env_pair, seed):
+    a, b = env_pair
+    rollout(b, seed + 100, 15, 99)  # b has lived through another episode (warm frame cache)
+    ra, rb = rollout(a, seed, 40, seed), rollout(b, seed, 40, seed)
+    assert len(ra) == len(rb)
+    for (oa, rwa, ta, tra, ia), (ob, rwb, tb, trb, ib) in zip(ra, rb):
+        assert_obs_equal(oa, ob)
+        assert rwa == rwb and ta == tb and tra == trb
+        assert_info_equal(ia, ib)
+
+
+def test_frame_cache_does_not_change_observations(make_core, make_expert):
+    cached, fresh = make_core("train"), make_core("train", frame_cache=0)
+    for core in (cached, fresh):  # warm the cache of the first with the very same states
+        core.reset(np.random.default_rng(11), task="place butterknife in pot")
+    runs = []
+    for core in (cached, cached, fresh):
+        obs = [core.reset(np.random.default_rng(11), task="place butterknife in pot")]
+        e = make_expert(core)
+        while not core.done:
+            obs.append(core.step(e.act())[0])
+        runs.append(obs)
+    assert len(runs[0]) == len(runs[1]) == len(runs[2])
+    for a, b, c in zip(*runs):
+        assert_obs_equal(a, b)
+        assert_obs_equal(a, c)
+
+
+# ------------------------------------------------------------------ spaces and memory
+
+def check_step_memory(prev: dict, obs: dict, info: dict):
+    for k in ("rgb", "objects"):
+        assert not np.shares_memory(prev[k], obs[k]), f"obs[{k!r}] shares memory with the previous step's"
+        assert not np.shares_memory(obs[k], info["action_mask"]), k
+    assert not np.shares_memory(obs["rgb"], obs["objects"])
+
+
+@pytest.mark.parametrize("task", ["pickup apple", "place spoon in pan", "slice bread with butterknife"])
+def test_observations_in_space_and_unshared(task, make_expert):
+    e = gymnasium.make(ENV_ID, task=task)
+    try:
+        space = e.observation_space
+        obs, info = e.reset(seed=3)
+        assert space.contains(obs)
+        assert info["action_mask"].shape == (NUM_ACTIONS,) and info["action_mask"].dtype == np.bool_
+        assert info["action_mask"][:NUM_NAV].any()
+        rng = np.random.default_rng(0)
+        expert = make_expert(e.unwrapped.core)
+        seen_subgoals = set()
+        for t in range(60):
+            # random actions from the mask first, then the expert finishes the task
+            a = int(rng.choice(np.flatnonzero(info["action_mask"]))) if t < 25 else expert.act()
+            prev, prev_mask = obs, info["action_mask"]
+            obs, r, term, trunc, info = e.step(a)
+            assert space.contains(obs), obs
+            assert info["action_mask"].shape == (NUM_ACTIONS,) and info["action_mask"].dtype == np.bool_
+            assert info["action_ok"], f"{info['action']} was in the mask but failed: {info['reason']}"
+            assert prev_mask[a]
+            check_step_memory(prev, obs, info)
+            assert isinstance(r, float) and isinstance(term, bool) and isinstance(trunc, bool)
+            seen_subgoals.add(int(obs["subgoals_done"]))
+            if term or trunc:
+                break
+        assert term and info["success"], f"{task}: not solved in the test's budget"
+        assert seen_subgoals >= set(range(1, kitchen_mj.get_task(task).num_subgoals + 1))
+    finally:
+        e.close()
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_action_ok_agrees_with_mask_and_failures_change_nothing(env, seed):
+    """Half the actions are drawn from the whole action space: whatever the mask refuses fails,
+    costs only the step and leaves the world as it was."""
+    rng = np.random.default_rng(seed)
+    obs, info = env.reset(seed=seed)
+    sim = env.unwrapped.core.sim
+    fails = 0
+    for t in range(60):
+        mask = info["action_mask"]
+        a = int(rng.integers(NUM_ACTIONS)) if t % 2 else int(rng.choice(np.flatnonzero(mask)))
+        qpos, pose, held, history = sim.data.qpos.copy(), sim.pose, sim.held, sim.history
+        prev = obs
+        obs, r, term, trunc, info = env.step(a)
+        check_step_memory(prev, obs, info)  # also when the frame is the same one
+        assert info["action_ok"] == bool(mask[a]), (info["action"], info["reason"])
+        if not info["action_ok"]:
+            fails += 1
+            assert info["reason"]
+            assert r == pytest.approx(env.unwrapped.core.rewards.step, abs=1e-12)
+            assert np.array_equal(sim.data.qpos, qpos) and sim.pose == pose and sim.held == held
+            assert sim.history == history
+            assert_obs_equal(prev, obs)
+        if term or trunc:
+            obs, info = env.reset(seed=seed + 1000)
+    assert fails > 0
+
+
+# ------------------------------------------------------------------ gymnasium's checker and rendering
+
+@pytest.mark.parametrize("kwargs", [{}, {"render_mode": "rgb_array"}, {"split": "obj_obj"}, {"tasks": "pickup"}],
+                         ids=["default", "rgb_array", "obj_obj", "pickup"])
+def test_check_env_passes_without_warnings(kwargs):
+    e = gymnasium.make(ENV_ID, **kwargs)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            check_env(e.unwrapped)
+    finally:
+        e.close()
+
+
+def test_made_env_steps_without_checker_warnings():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        e = gymnasium.make(ENV_ID, render_mode="rgb_array")
+        try:
+            obs, info = e.reset(seed=0)
+            for _ in range(3):
+                obs, *_ , info = e.step(int(np.flatnonzero(info["action_mask"])[0]))
+            frame = e.render()
+        finally:
+            e.close()
+    assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
+    assert frame.shape[:2] == (360, 480)
+    assert frame.std() > 0  # a picture, not a blank buffer
+
+
+def test_render_none_without_render_mode(env):
+    env.reset(seed=0)
+    assert env.render() is None
+
+
+def test_time_limits():
+    e = gymnasium.make(ENV_ID, max_steps=3)
+    try:
+        e.reset(seed=0)
+        flags = [e.step(4)[2:4] for _ in range(3)]  # turn left never succeeds at a task
+        assert flags == [(False, False), (False, False), (False, True)]
+    finally:
+        e.close()
+    w = gymnasium.make(ENV_ID, max_episode_steps=2)
+    try:
+        w.reset(seed=0)
+        assert [w.step(4)[3] for _ in range(2)] == [False, True]
+    finally:
+        w.close()
+
+
+# ------------------------------------------------------------------ split leakage
+
+def _texts(split):
+    return {d.text for d in language.descriptions(split=split)}
+
+
+HELD_OUT = _texts("unseen_desc") | _texts("obj_obj") | _texts("task_obj")
+
+
+@pytest.mark.parametrize("tasks,tags", [(None, {"pickup", "seen"}), ("pickup", {"pickup"}),
+                                        ("place_slice", {"seen"})], ids=["default", "pickup", "place_slice"])
+def test_train_split_never_shows_held_out_text_or_types(tasks, tags):
+    e = gymnasium.make(ENV_ID, split="train", tasks=tasks)
+    try:
+        train = {}
+        for d in language.descriptions(split="train"):
+            train.setdefault(d.task, set()).add(d.text)
+        seen_tasks, seen_texts = set(), set()
+        for seed in range(300):
+            obs, info = e.reset(seed=seed)
+            assert obs["instruction"] not in HELD_OUT, (seed, obs["instruction"])
+            assert TAG[info["task"]] in tags, (seed, info["task"])
+            assert obs["instruction"] in train[info["task"]], (seed, info["task"], obs["instruction"])
+            seen_tasks.add(info["task"])
+            seen_texts.add(obs["instruction"])
+        # the sampling really covers the split (most types, and several descriptions each)
+        n_types = sum(TAG[t] in tags for t in TAG)
+        assert len(seen_tasks) == n_types
+        assert len(seen_texts) >= 3 * n_types
+    finally:
+        e.close()
+
+
+@pytest.mark.parametrize("split", ["unseen_desc", "obj_obj", "task_obj"])
+def test_unseen_splits_give_only_their_own(split):
+    e = gymnasium.make(ENV_ID, split=split)
+    try:
+        allowed = set(tasks_mod.SPLIT_TAGS[split])
+        own = _texts(split)
+        for seed in range(100):
+            obs, info = e.reset(seed=seed)
+            assert TAG[info["task"]] in allowed and obs["instruction"] in own, (seed, info["task"])
+    finally:
+        e.close()
+
+
+def test_vocabulary_has_no_held_out_only_words():
+    vocab = language.default_vocabulary()
+    train_words = {w for t in _texts("train") for w in language.tokenize(t)}
+    held_words = {w for t in HELD_OUT for w in language.tokenize(t)}
+    leaked = sorted(w for w in held_words - train_words if w in vocab)
+    assert not leaked, leaked
+    assert set(vocab.words[2:]) == train_words
+
+
+# ------------------------------------------------------------------ bad input
+
+def test_unknown_split_lists_valid_splits():
+    with pytest.raises(ValueError) as e:
+        gymnasium.make(ENV_ID, split="validation")
+    assert all(s in str(e.value) for s in language.SPLITS), str(e.value)
+
+
+def test_unknown_task_lists_valid_tasks():
+    with pytest.raises(ValueError) as e:
+        gymnasium.make(ENV_ID, task="juggle the apple")
+    assert all(t.name in str(e.value) for t in kitchen_mj.TASKS), str(e.value)
+
+
+def test_unknown_task_group_lists_groups():
+    with pytest.raises(ValueError) as e:
+        gymnasium.make(ENV_ID, tasks="everything")
+    assert "pickup" in str(e.value) and "place_slice" in str(e.value)
+
+
+@pytest.mark.parametrize("mode", ["human", "ansi"])
+def test_unknown_render_mode(mode):
+    # (gymnasium.make itself wraps rgb_array envs in HumanRendering for "human")
+    with pytest.raises(ValueError, match="rgb_array"):
+        KitchenEnv(render_mode=mode)
+
+
+BAD_ACTIONS = [True, False, np.bool_(True), 1.0, 2.5, np.float32(3.0), -1, np.int64(-5), NUM_ACTIONS,
+               NUM_ACTIONS + 1000, "0", None, [1], np.array([1]), np.array(1.0)]
+
+
+@pytest.mark.parametrize("action", BAD_ACTIONS, ids=repr)
+def test_bad_action_raises_and_changes_nothing(env, action):
+    obs, info = env.reset(seed=5)
+    env.step(int(np.flatnonzero(info["action_mask"])[0]))
+    u = env.unwrapped
+    sim, core = u.core.sim, u.core
+    qpos, pose, steps, held = sim.data.qpos.copy(), sim.pose, core.steps, sim.held
+    before = core.observation()
+    with pytest.raises(ValueError) as e:
+        env.step(action)
+    assert f"[0, {NUM_ACTIONS - 1}]" in str(e.value)
+    assert np.array_equal(sim.data.qpos, qpos) and sim.pose == pose and sim.held == held
+    assert core.steps == steps and not core.done
+    assert_obs_equal(before, core.observation())
+
+
+@pytest.mark.parametrize("action", [np.int64(4), np.int32(4), np.uint8(4), np.array(4), 4],
+                         ids=lambda a: type(a).__name__)
+def test_integer_like_actions_accepted(env, action):
+    env.reset(seed=0)
+    obs, r, term, trunc, info = env.step(action)
+    assert info["action_ok"] and info["action"] == "turn_left"
+
+
+def test_reset_unknown_option(env):
+    with pytest.raises(ValueError, match="bogus"):
+        env.reset(options={"bogus": 1})
+    with pytest.raises(ValueError):
+        env.reset(options={"task": "juggle apple"})
+    with pytest.raises((TypeError, ValueError)):
+        env.reset(options={"task": "pickup apple", "instruction": 5})
+
+
+HOSTILE = {"empty": "", "long": "x" * 10_000, "unicode": "ünïcödé 🍎", "newlines": "pick\nup\r\nthe\tapple\n",
+           "control": "\x00\x07\x1b[31m", "markup": "<script>alert('apple')</script>", "rtl": "\u202eelppa"}
+
+
+@pytest.mark.parametrize("text", HOSTILE.values(), ids=HOSTILE.keys())
+def test_reset_with_hostile_instruction(env, text):
+    obs, info = env.reset(seed=0, options={"task": "pickup apple", "instruction": text})
+    assert env.observation_space.contains(obs), repr(obs["instruction"][:80])
+    assert info["task"] == "pickup apple"
+    assert len(obs["instruction"]) <= MAX_INSTRUCTION_CHARS
+    obs, *_ = env.step(4)
+    assert env.observation_space.contains(obs)
+    assert language.default_vocabulary().encode(obs["instruction"]).shape == (language.MAX_TOKENS,)
+
+
+def test_plain_instruction_kept_and_long_one_clipped(env):
+    text = "Put the apple on the plate, please!"
+    assert env.reset(seed=0, options={"task": "pickup apple", "instruction": text})[0]["instruction"] == text
+    obs, _ = env.reset(seed=0, options={"task": "pickup apple", "instruction": "ab" * 5000})
+    assert obs["instruction"] == ("ab" * 5000)[:MAX_INSTRUCTION_CHARS]
+    assert env.reset(seed=0, options={"task": "pickup apple",
+                                      "instruction": "ünïcödé"})[0]["instruction"] == "unicode"
+
+
+def test_step_after_episode_end_raises(make_expert):
+    e = gymnasium.make(ENV_ID, max_steps=2)
+    try:
+        e.reset(seed=0)
+        e.step(4)
+        assert e.step(4)[3]
+        with pytest.raises(RuntimeError):
+            e.step(4)
+    finally:
+        e.close()
+    e = gymnasium.make(ENV_ID, task="pickup lettuce")  # and after success
+    try:
+        e.reset(seed=0)
+        ex = make_expert(e.unwrapped.core)
+        term = trunc = False
+        while not (term or trunc):
+            _, _, term, trunc, info = e.step(ex.act())
+        assert term and info["success"]
+        with pytest.raises(RuntimeError):
+            e.step(4)
+    finally:
+        e.close()
+
+
+def test_step_before_reset_raises():
+    e = gymnasium.make(ENV_ID)
+    try:
+        with pytest.raises((RuntimeError, gymnasium.error.ResetNeeded)):
+            e.step(0)
+        with pytest.raises(RuntimeError):
+            e.unwrapped.step(0)
+    finally:
+        e.close()
+
+
+def test_core_rejects_bad_max_steps():
+    for bad in (0, -1, 2.5, True, "10"):
+        with pytest.raises(ValueError):
+            KitchenCore(max_steps=bad)

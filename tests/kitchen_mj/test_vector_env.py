@@ -1,0 +1,96 @@
+"""gymnasium's AsyncVectorEnv over kitchen_mj (spawned workers, as PITFALLS.md requires).
+
+Each check runs in a subprocess with a timeout and its own process group: a hung worker (an EGL
+context inherited across fork, a deadlocked pipe) fails the test instead of hanging the run."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+SCRIPT = textwrap.dedent('''
+    import functools, sys
+    import numpy as np
+    import gymnasium
+    import kitchen_mj
+    from kitchen_mj.world import NUM_ACTIONS, MAX_VISIBLE
+
+    def main(shared_memory, parent_renderer):
+        if parent_renderer:  # an EGL context in the parent before the workers start
+            import mujoco
+            from kitchen_mj.sim import KitchenSim
+            sim = KitchenSim()
+            sim.reset(np.random.default_rng(0))
+            assert sim.frame().rgb.std() > 0
+            print("parent renderer ready", flush=True)
+        make = functools.partial(gymnasium.make, kitchen_mj.ENV_ID, max_steps=12)
+        envs = gymnasium.vector.AsyncVectorEnv([make, make], context="spawn", shared_memory=shared_memory)
+        ref = gymnasium.vector.SyncVectorEnv([make, make])  # the same envs in this process
+        try:
+            assert envs.metadata["autoreset_mode"] == gymnasium.vector.AutoresetMode.NEXT_STEP
+            obs, info = envs.reset(seed=[10, 11])
+            robs, rinfo = ref.reset(seed=[10, 11])
+            rng = np.random.default_rng(0)
+            ends = 0
+            for t in range(31):
+                assert obs["rgb"].shape == (2, 84, 84, 3) and obs["rgb"].dtype == np.uint8, t
+                assert obs["objects"].shape == (2, MAX_VISIBLE) and obs["objects"].dtype == np.int64, t
+                assert obs["subgoals_done"].shape == (2,) and obs["subgoals_done"].dtype == np.int64, t
+                assert isinstance(obs["instruction"], tuple) and len(obs["instruction"]) == 2, t
+                assert envs.observation_space.contains(obs), t
+                assert info["action_mask"].shape == (2, NUM_ACTIONS) and info["action_mask"].dtype == bool, t
+                for k in ("rgb", "objects", "subgoals_done"):
+                    assert np.array_equal(obs[k], robs[k]), (t, k)
+                got = [s[:60] for s in obs["instruction"]]
+                assert obs["instruction"] == robs["instruction"], ("step", t, "async:", got, "sync:", robs["instruction"])
+                assert all(s.strip() for s in obs["instruction"]), (t, got)
+                assert np.array_equal(info["action_mask"], rinfo["action_mask"]), t
+                if t == 30:
+                    break
+                actions = np.array([rng.choice(np.flatnonzero(info["action_mask"][i])) for i in range(2)])
+                obs, r, term, trunc, info = envs.step(actions)
+                robs, rr, rterm, rtrunc, rinfo = ref.step(actions)
+                assert np.array_equal(r, rr) and np.array_equal(term, rterm) and np.array_equal(trunc, rtrunc)
+                if "action_ok" in info:  # absent when every env autoreset on this step
+                    assert info["action_ok"][info["_action_ok"]].all(), t  # a masked action succeeds
+                ends += int((term | trunc).sum())
+            assert ends >= 2, "no episode ended: the autoreset path was not exercised"
+        finally:
+            envs.close()
+            ref.close()
+        print("OK", flush=True)
+
+    if __name__ == "__main__":
+        main(sys.argv[1] == "1", sys.argv[2] == "1")
+''')
+
+
+def run_script(tmp_path, *args, timeout=150):
+    path = tmp_path / "vector_check.py"
+    path.write_text(SCRIPT)
+    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
+    proc = subprocess.Popen([sys.executable, str(path), *map(str, args)], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, env=env, start_new_session=True)
+    try:
+        out, _ = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)  # the script and its workers: one process group
+        out, _ = proc.communicate()
+        pytest.fail(f"vector env hung (> {timeout} s):\n{out}")
+    return proc.returncode, out
+
+
+@pytest.mark.parametrize("shared_memory", [True, False], ids=["shared_memory", "pipes"])
+def test_async_vector_env_batches_right(tmp_path, shared_memory):
+    rc, out = run_script(tmp_path, int(shared_memory), 0)
+    assert rc == 0 and "OK" in out, out
+
+
+def test_parent_egl_context_does_not_hang_spawned_workers(tmp_path):
+    rc, out = run_script(tmp_path, 0, 1)
+    assert rc == 0 and "parent renderer ready" in out and "OK" in out, out
