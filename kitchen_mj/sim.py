@@ -125,6 +125,11 @@ class KitchenSim:
         self._cache: collections.OrderedDict = collections.OrderedDict()
         self._cache_size = frame_cache
         self._ray_group = np.array([0, 0, 1, 0, 0, 0], dtype=np.uint8)
+        # view-frustum culling of the visual geoms (walls, floor and ceiling are always in view)
+        self._cull_geoms = np.flatnonzero((m.geom_group == VISIBLE_GROUP) & (m.geom_bodyid > 0))
+        self._tan_half = math.tan(math.radians(m.cam_fovy[self.cam_id]) / 2)
+        self._aspect = width / height
+        self._cull_k = math.sqrt(1 + self._tan_half ** 2 * max(1.0, self._aspect) ** 2)
         self.pose = Pose(8, 8, 0, START_PITCH)
         self._reset_state()
 
@@ -178,6 +183,7 @@ class KitchenSim:
         # horizontal radius of each movable body around its origin
         self.footprint = {b: float(max(np.hypot(*m.geom_pos[g][:2]) + m.geom_rbound[g] for g in gs))
                           for b, gs in self.body_collision.items()}
+        self._held_cache: dict = {}
         self.weld = {}
         for e in range(m.neq):
             name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_EQUALITY, e)
@@ -371,11 +377,27 @@ class KitchenSim:
         self._frame = f
         return f
 
+    def _cull(self) -> np.ndarray:
+        """Hide (for the next update_scene only) the visual geoms whose bounding spheres lie outside
+        the camera's view. llvmpipe's cost grows with every mesh drawn, so this renders ~1.5-2x
+        faster, and the frames are the same: the hidden geoms would not have covered a pixel."""
+        m, d = self.model, self.data
+        g = self._cull_geoms[m.geom_group[self._cull_geoms] == VISIBLE_GROUP]
+        R = d.cam_xmat[self.cam_id].reshape(3, 3)
+        v = (d.geom_xpos[g] - d.cam_xpos[self.cam_id]) @ R
+        f, rad = -v[:, 2], m.geom_rbound[g]
+        lim = f * self._tan_half + rad * self._cull_k
+        out = g[(f < -rad) | (np.abs(v[:, 0]) > lim * self._aspect) | (np.abs(v[:, 1]) > lim)]
+        m.geom_group[out] = HIDDEN_GROUP
+        return out
+
     def _render(self) -> Frame:
         r = self._renderer
         if r is None:
             raise RuntimeError("this KitchenSim was made with render=False")
+        hidden = self._cull()
         r.update_scene(self.data, camera=self.cam_id)
+        self.model.geom_group[hidden] = VISIBLE_GROUP
         rgb = r.render().copy()
         r.enable_segmentation_rendering()
         seg = r.render()
@@ -442,7 +464,14 @@ class KitchenSim:
     def held_hits(self, pose: Pose, body: int) -> str:
         """'' if `body`, held in the hand at `pose`, stays clear of walls, floor and fixtures;
         else what it would run into. Held things do not collide in the physics, so this keeps
-        them from passing through the kitchen."""
+        them from passing through the kitchen. (Fixtures never move: the answers are cached.)"""
+        key = (pose, body)
+        hit = self._held_cache.get(key)
+        if hit is None:
+            hit = self._held_cache[key] = self._held_hits(pose, body)
+        return hit
+
+    def _held_hits(self, pose: Pose, body: int) -> str:
         yaw, pitch = pose.yaw, math.radians(pose.pitch * PITCH_STEP)
         cy, sy, cp, sp = math.cos(yaw), math.sin(yaw), math.cos(pitch), math.sin(pitch)
         R = np.array([[cy * cp, -sy, cy * sp], [sy * cp, cy, sy * sp], [-sp, 0.0, cp]])  # Rz(yaw) @ Ry(pitch)

@@ -4,7 +4,7 @@
 
 Prints, from one run (medians over --repeats windows; this machine is shared and noisy):
   bare render   update_scene + rgb render + segmentation render of the egocentric camera at the
-                poses a random walk visits (the floor of what one step must cost);
+                poses a random walk visits, as is and with the sim's view-frustum culling;
   sim step      KitchenSim.step + frame + visible ids + action mask, random valid actions;
   env step      the gymnasium env's full step (task logic, reward, observation, info);
 each with the frame cache off (every step renders) and on (the default; a frame is reused when
@@ -36,7 +36,7 @@ def walk(sim: KitchenSim, rng, steps: int):
         sim.visible_in_reach()
 
 
-def bench_bare(steps: int, seed: int) -> float:
+def bench_bare(steps: int, seed: int, cull: bool = False) -> float:
     sim = KitchenSim(frame_cache=0)
     rng = np.random.default_rng(seed)
     poses = []
@@ -50,7 +50,9 @@ def bench_bare(steps: int, seed: int) -> float:
     t = time.perf_counter()
     for p in poses:
         sim._set_pose(p)
+        hidden = sim._cull() if cull else ()
         r.update_scene(sim.data, camera=sim.cam_id)
+        sim.model.geom_group[hidden] = 2
         r.render()
         r.enable_segmentation_rendering()
         r.render()
@@ -98,15 +100,16 @@ def bench_env(steps: int, seed: int, cache: int) -> float:
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=3000, help="steps per window")
+    ap.add_argument("--steps", type=int, default=5000, help="steps per window")
     ap.add_argument("--repeats", type=int, default=3, help="windows; medians are printed")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
-    rows: dict[str, list] = {k: [] for k in ("bare", "sim0", "sim", "env0", "env")}
+    rows: dict[str, list] = {k: [] for k in ("bare", "culled", "sim0", "sim", "env0", "env")}
     shares = []
     for k in range(args.repeats):
         s = args.seed + k
         rows["bare"].append(bench_bare(args.steps, s))
+        rows["culled"].append(bench_bare(args.steps, s, cull=True))
         sps, spent = bench_sim(args.steps, s, 0)
         rows["sim0"].append(sps)
         shares.append(spent)
@@ -117,10 +120,11 @@ def main():
     print(f"GL backend: {os.environ.get('MUJOCO_GL')}, LP_NUM_THREADS={os.environ.get('LP_NUM_THREADS')}, "
           f"{args.repeats} windows of {args.steps} steps (medians)")
     print(f"bare rgb+segmentation render : {med['bare']:8.0f} frames/s")
-    print(f"sim step, frame cache off    : {med['sim0']:8.0f} steps/s   ratio to bare {med['sim0'] / med['bare']:.2f}")
-    print(f"sim step, frame cache on     : {med['sim']:8.0f} steps/s   ratio to bare {med['sim'] / med['bare']:.2f}")
-    print(f"env step, frame cache off    : {med['env0']:8.0f} steps/s   ratio to bare {med['env0'] / med['bare']:.2f}")
-    print(f"env step, frame cache on     : {med['env']:8.0f} steps/s   ratio to bare {med['env'] / med['bare']:.2f}")
+    print(f"  the same, view-culled (the sim's render path): {med['culled']:.0f} frames/s")
+    print(f"sim step, frame cache off    : {med['sim0']:8.0f} steps/s   ratio to bare {med['sim0'] / med['bare']:.2f}, to culled {med['sim0'] / med['culled']:.2f}")
+    print(f"sim step, frame cache on     : {med['sim']:8.0f} steps/s   ratio to bare {med['sim'] / med['bare']:.2f}, to culled {med['sim'] / med['culled']:.2f}")
+    print(f"env step, frame cache off    : {med['env0']:8.0f} steps/s   ratio to bare {med['env0'] / med['bare']:.2f}, to culled {med['env0'] / med['culled']:.2f}")
+    print(f"env step, frame cache on     : {med['env']:8.0f} steps/s   ratio to bare {med['env'] / med['bare']:.2f}, to culled {med['env'] / med['culled']:.2f}")
     r = float(np.median([s["render"] for s in shares]))
     p = float(np.median([s["settle"] for s in shares]))
     print(f"where a sim step's time goes (cache off): render {r:.0%}, physics settling {p:.0%}, "
