@@ -1,0 +1,117 @@
+"""Viewer-free evaluation: the paper's Table 3 for our kitchen, on the dm_control-style suite.
+
+    MUJOCO_GL=egl python scripts/evaluate.py --checkpoint runs/A/checkpoint.pt [--checkpoint runs/B/...]
+    MUJOCO_GL=egl python scripts/evaluate.py --policy expert      # the ceiling
+    MUJOCO_GL=egl python scripts/evaluate.py --policy random      # the floor
+
+For each policy: greedy success rate on seen place/slice task types with their training
+descriptions ("seen tasks, seen descriptions") and their held-out ones ("unseen descriptions"),
+and on the unseen task types of the obj-obj and task-obj settings; plus the pickup types with
+training and held-out descriptions. --episodes per task type and column, fixed seeds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+
+from kitchen_mj import suite, tasks as tasks_mod  # noqa: E402
+from kitchen_mj.expert import Expert  # noqa: E402
+
+# (column, split of descriptions, task tag)
+COLUMNS = (
+    ("seen tasks / seen desc", "train", "seen"),
+    ("seen tasks / unseen desc", "unseen_desc", "seen"),
+    ("unseen tasks obj-obj", "obj_obj", "obj_obj"),
+    ("unseen tasks task-obj", "task_obj", "task_obj"),
+    ("pickup / seen desc", "train", "pickup"),
+    ("pickup / unseen desc", "unseen_desc", "pickup"),
+)
+
+
+def success_rate(make_act, split: str, tag: str, episodes: int, seed: int, max_steps: int) -> tuple[float, list]:
+    per_task = []
+    for t in tasks_mod.TASKS:
+        if t.tag != tag:
+            continue
+        env = suite.load(t.name, split=split, seed=seed, max_steps=max_steps)
+        act, reset = make_act(env)
+        wins = 0
+        for _ in range(episodes):
+            ts = env.reset()
+            reset()
+            while not ts.last():
+                ts = env.step(act(ts.observation, env.last_info))
+            wins += bool(env.last_info["success"])
+        per_task.append((t.name, wins / episodes))
+        env.close()
+    return float(np.mean([s for _, s in per_task])), per_task
+
+
+def policy_factory(kind: str, checkpoint: str | None, seed: int):
+    if kind == "expert":
+        def make(env):
+            e = Expert(env.core)
+            return (lambda obs, info: e.act()), e.reset
+        return make, "expert (privileged)"
+    if kind == "random":
+        rng = np.random.default_rng(seed)
+
+        def make(env):
+            return (lambda obs, info: int(rng.choice(np.flatnonzero(info["action_mask"])))), (lambda: None)
+        return make, "random (valid actions)"
+    from agent.policy import GreedyPolicy
+
+    policy = GreedyPolicy.from_checkpoint(checkpoint)
+    cfg = policy.config
+    steps = policy.meta["counters"].get("env_steps", "?")
+
+    def make(env):
+        return (lambda obs, info: policy.act({**obs, "instruction": str(obs["instruction"])})), policy.reset
+    return make, f"{cfg.name} ({cfg.encoder} encoder, {steps} env steps)"
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--checkpoint", action="append", default=[], help="a training checkpoint (repeatable)")
+    ap.add_argument("--policy", action="append", default=[], choices=["expert", "random"],
+                    help="a reference policy (repeatable)")
+    ap.add_argument("--episodes", type=int, default=10, help="episodes per task type and column")
+    ap.add_argument("--seed", type=int, default=1234)
+    ap.add_argument("--max-steps", type=int, default=100)
+    ap.add_argument("--json", default=None, help="also write the results here")
+    args = ap.parse_args(argv)
+    rows = [("checkpoint", c) for c in args.checkpoint] + [(p, None) for p in args.policy]
+    if not rows:
+        ap.error("give at least one --checkpoint or --policy")
+    results = {}
+    t0 = time.time()
+    for kind, ckpt in rows:
+        make, label = policy_factory(kind, ckpt, args.seed)
+        results[label] = {}
+        for col, split, tag in COLUMNS:
+            mean, per_task = success_rate(make, split, tag, args.episodes, args.seed, args.max_steps)
+            results[label][col] = {"success": mean, "per_task": dict(per_task)}
+            print(f"  {label}: {col}: {mean:.2f}", file=sys.stderr, flush=True)
+    cols = [c for c, _, _ in COLUMNS]
+    print(f"\nTable 3 for kitchen_mj: task success rates ({args.episodes} episodes per task type and "
+          f"column, seed {args.seed}, {time.time() - t0:.0f} s)\n")
+    print("| model | " + " | ".join(cols) + " |")
+    print("|---|" + "---|" * len(cols))
+    for label, r in results.items():
+        print(f"| {label} | " + " | ".join(f"{r[c]['success']:.2f}" for c in cols) + " |")
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=1))
+
+
+if __name__ == "__main__":
+    main()
