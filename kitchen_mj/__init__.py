@@ -6,6 +6,7 @@ only libOSMesa exists) and registers the gymnasium id ``kitchen_mj/Kitchen-v0``.
 
 from kitchen_mj import rendering  # noqa: F401  (must run before mujoco is imported)
 from kitchen_mj.core import KitchenCore, RewardConfig, check_action
+from kitchen_mj.envs import make_vector_env
 from kitchen_mj.sim import KitchenSim
 from kitchen_mj.tasks import TASKS, TaskType, get_task
 from kitchen_mj.world import (INTERACTIONS, MAX_VISIBLE, NAV_ACTIONS, NUM_ACTIONS, NUM_NAV, NUM_OBJECTS,
@@ -20,5 +21,5 @@ if ENV_ID not in gymnasium.registry:
 __all__ = [
     "ENV_ID", "INTERACTIONS", "MAX_VISIBLE", "NAV_ACTIONS", "NUM_ACTIONS", "NUM_NAV", "NUM_OBJECTS", "OBJECTS",
     "TASKS", "KitchenCore", "KitchenSim", "ObjectSpec", "RewardConfig", "TaskType", "action_index",
-    "check_action", "describe_action", "get_task", "object_by_name",
+    "check_action", "describe_action", "get_task", "make_vector_env", "object_by_name",
 ]

@@ -37,6 +37,18 @@ def observation_space(height: int = 84, width: int = 84) -> spaces.Dict:
     })
 
 
+def make_vector_env(num_envs: int, context: str = "spawn", **kwargs) -> gym.vector.AsyncVectorEnv:
+    """`num_envs` kitchens in worker processes. Two settings matter: workers start with `spawn`
+    (a fork after an EGL context exists hangs the child), and observations travel through pipes,
+    not shared memory (gymnasium 1.4 reads a Text space from shared memory only once, so every
+    instruction would stay blank). `kwargs` go to gymnasium.make."""
+    import functools
+
+    fn = functools.partial(gym.make, "kitchen_mj/Kitchen-v0", **kwargs)
+    return gym.vector.AsyncVectorEnv([fn] * num_envs, context=context, shared_memory=False,
+                                     autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP)
+
+
 class KitchenEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 8}
 

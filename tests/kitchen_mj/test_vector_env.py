@@ -29,7 +29,13 @@ SCRIPT = textwrap.dedent('''
             assert sim.frame().rgb.std() > 0
             print("parent renderer ready", flush=True)
         make = functools.partial(gymnasium.make, kitchen_mj.ENV_ID, max_steps=12)
-        envs = gymnasium.vector.AsyncVectorEnv([make, make], context="spawn", shared_memory=shared_memory)
+        if shared_memory:  # gymnasium's own default, known to leave Text observations stale
+            envs = gymnasium.vector.AsyncVectorEnv([make, make], context="spawn", shared_memory=True)
+            obs, info = envs.reset(seed=[10, 11])
+            print("STALE" if not any(s.strip() for s in obs["instruction"]) else "LIVE", flush=True)
+            envs.close()
+            return
+        envs = kitchen_mj.make_vector_env(2, max_steps=12)
         ref = gymnasium.vector.SyncVectorEnv([make, make])  # the same envs in this process
         try:
             assert envs.metadata["autoreset_mode"] == gymnasium.vector.AutoresetMode.NEXT_STEP
@@ -85,10 +91,16 @@ def run_script(tmp_path, *args, timeout=150):
     return proc.returncode, out
 
 
-@pytest.mark.parametrize("shared_memory", [True, False], ids=["shared_memory", "pipes"])
-def test_async_vector_env_batches_right(tmp_path, shared_memory):
-    rc, out = run_script(tmp_path, int(shared_memory), 0)
+def test_async_vector_env_batches_right(tmp_path):
+    rc, out = run_script(tmp_path, 0, 0)
     assert rc == 0 and "OK" in out, out
+
+
+def test_gymnasium_shared_memory_still_drops_text_observations(tmp_path):
+    """Why make_vector_env passes shared_memory=False: gymnasium 1.4 reads a Text space out of
+    shared memory once, at construction. If this starts failing, gymnasium fixed it."""
+    rc, out = run_script(tmp_path, 1, 0)
+    assert rc == 0 and "STALE" in out, out
 
 
 def test_parent_egl_context_does_not_hang_spawned_workers(tmp_path):
