@@ -34,6 +34,7 @@ def compose(ego: np.ndarray, video: np.ndarray, lines: list[tuple[str, tuple]]) 
     """One video frame: egocentric view and video camera side by side, text underneath."""
     left = cv2.resize(ego, (PANEL, PANEL), interpolation=cv2.INTER_NEAREST)
     top = np.concatenate([left, video], axis=1)
+    top = np.pad(top, ((0, 0), (0, -top.shape[1] % 16), (0, 0)), constant_values=245)  # whole macro blocks
     h = 26 * len(lines) + 12
     h += -(top.shape[0] + h) % 16  # codecs want sizes in whole macro blocks
     text = np.full((h, top.shape[1], 3), 245, np.uint8)

@@ -24,7 +24,7 @@ def test_export_video_writes_an_mp4_of_an_expert_episode(tmp_path):
     path = tmp_path / "ep.mp4"
     out = run("scripts/export_video.py", "--task", "pickup knife", "--policy", "expert", "--out", str(path))
     assert "success 1/1" in out
-    frames = list(imageio.get_reader(str(path), format="FFMPEG"))
+    frames = list(imageio.get_reader(str(path), format="FFMPEG").iter_data())
     assert len(frames) >= 5
     h, w, _ = frames[0].shape
     assert w >= 480 + 360 and h >= 360 and h % 16 == 0 and w % 16 == 0
