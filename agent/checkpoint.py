@@ -13,8 +13,9 @@ old or the new complete file.
 
 The replay buffer goes to a separate ``.npz`` (``save_replay``), written the same way. It holds
 the filled part of the buffer only, so it costs about what the buffer holds in memory:
-~21.2 KB per stored transition, i.e. ~2.1 GB (2,121 MB) per 100k transitions with
-MAX_VISIBLE = 16 (see ``agent.replay``), and takes a few seconds per GB to write. Runs that can
+21,242 B per stored transition, i.e. 2,124 MB per 100k transitions (kitchen_mj's
+MAX_VISIBLE = 29; see ``agent.replay``), and takes ~5 s per GB to write (~6 s to read); the previous
+file is kept as ``replay.npz.prev`` (a hard link), so disk use is up to twice that. Runs that can
 live without it pass ``--save-replay false``: a resumed run then refills the buffer first.
 
 Loading refuses (``CheckpointError``, naming the file and what is wrong) a file that is

@@ -62,8 +62,3 @@ class ObsEncoder:
 def to_tensors(batch: Mapping[str, np.ndarray], device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:
     """Numpy model inputs -> torch tensors on ``device`` (zero-copy on the CPU)."""
     return {k: torch.as_tensor(np.ascontiguousarray(v)).to(device, non_blocking=True) for k, v in batch.items()}
-
-
-def index_obs(batch: Mapping[str, Any], idx) -> dict[str, Any]:
-    """Rows ``idx`` of every entry of a batched observation."""
-    return {k: v[idx] for k, v in batch.items()}

@@ -8,13 +8,15 @@ import numpy as np
 import torch
 
 from agent.checkpoint import load_checkpoint
+from agent.dqn import valid_actions
 from agent.models import ModelConfig, build_model
 from agent.obs import ObsEncoder, to_tensors
 
 
 class GreedyPolicy:
-    """argmax_a Q(s, a) of the online network; interactions with objects that are not in the
-    observation are masked by the model itself (as in training)."""
+    """argmax_a Q(s, a) of the online network over the actions it was trained to consider:
+    interactions on objects in view, and, for a run trained with the env's action mask, only
+    what ``info["action_mask"]`` allows."""
 
     def __init__(self, model: torch.nn.Module, config: ModelConfig, meta: Mapping[str, Any] | None = None):
         self.model = model.eval()
@@ -36,9 +38,14 @@ class GreedyPolicy:
 
     @torch.no_grad()
     def act(self, obs: Mapping[str, Any], info: Mapping[str, Any] | None = None) -> int:
-        out = self.model(**to_tensors(self.encoder(obs)))
+        inputs = self.encoder(obs)
+        if info is not None and self.meta.get("config", {}).get("env_mask", False):
+            inputs["action_mask"] = np.asarray(info["action_mask"], np.bool_).reshape(1, -1)
+        t = to_tensors(inputs)
+        out = self.model(t["rgb"], t["tokens"], t["objects"], t["subgoals_done"])
         self.last_attention = {
             "text": None if out.text_attention is None else out.text_attention[0].numpy(),
             "objects": None if out.object_attention is None else out.object_attention[0].numpy(),
         }
-        return int(out.q[0].argmax())
+        valid = valid_actions(t, self.config.num_objects)
+        return int(out.q.masked_fill(~valid, float("-inf"))[0].argmax())

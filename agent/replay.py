@@ -23,10 +23,11 @@ fewer when an episode ends first; discount = gamma^m, or 0 if the episode termin
 truncated episode bootstraps from its last observation). A sampled transition needs its whole
 window stored, so the newest few steps of each stream become sampleable a little later.
 
-Memory (``bytes_per_100k``, measured with MAX_VISIBLE = K objects): 100k transitions take
-100_000 * (21_168 rgb + 2K objects + 4 token index + 1 subgoals + 4 action + 4 reward + 3 flags)
-bytes; for K = 16 that is 2_121_600_000 B = 2.12 GB (1.98 GiB), 99.8 % of it the frames.
-Arrays are allocated with np.zeros, so pages are only committed as the buffer fills.
+Memory (``bytes_per_100k``): a transition costs 21_168 B of rgb + 2K objects (int16) + 4 token
+index + 1 subgoals + 4 action + 4 reward + 3 flags. Measured with kitchen_mj's MAX_VISIBLE
+K = 29: 21_242 B per transition, 2_124_200_000 B (2.12 GB, 1.98 GiB) per 100k transitions,
+99.7 % of it the frames (storing next obs too would double it). Arrays are allocated with
+np.zeros, so pages are only committed as the buffer fills.
 """
 
 from __future__ import annotations
@@ -36,7 +37,6 @@ from typing import Any
 import numpy as np
 
 RGB_SHAPE = (84, 84, 3)
-OBS_KEYS = ("rgb", "tokens", "objects", "subgoals_done")
 
 
 class ReplayBuffer:
@@ -61,6 +61,7 @@ class ReplayBuffer:
         n_step: int = 1,
         gamma: float = 0.99,
         rgb_shape: tuple[int, ...] = RGB_SHAPE,
+        num_actions: int = 0,
     ):
         if n_step < 1:
             raise ValueError(f"n_step must be >= 1, got {n_step}")
@@ -85,6 +86,9 @@ class ReplayBuffer:
         self.truncated = np.zeros(c, np.bool_)
         # False where no transition may start: the ignored step of an autoreset, a cut.
         self.valid = np.zeros(c, np.bool_)
+        # the env's action mask of each observation, 1 bit per action (0 actions: not stored)
+        self.num_actions = int(num_actions)
+        self.mask = np.zeros((c, (self.num_actions + 7) // 8), np.uint8)
         self.pos = np.zeros(self.num_envs, np.int64)  # next write position in each ring
         self.count = np.zeros(self.num_envs, np.int64)  # stored slots in each ring
         self.prev_done = np.zeros(self.num_envs, np.bool_)
@@ -111,8 +115,13 @@ class ReplayBuffer:
             self.token_table = np.concatenate([self.token_table, np.stack(new)])
         return out
 
-    def _write(self, envs, rgb, tokens, objects, subgoals, action, reward, terminated, truncated, valid):
+    def _write(self, envs, rgb, tokens, objects, subgoals, action, reward, terminated, truncated, valid,
+               mask=None):
         slots = envs * self.segment + self.pos[envs]
+        if self.num_actions:
+            if mask is None:
+                raise ValueError("this buffer stores action masks: the observation needs 'action_mask'")
+            self.mask[slots] = np.packbits(np.asarray(mask, np.bool_).reshape(len(slots), -1), axis=1)
         self.rgb[slots] = rgb
         self.objects[slots] = objects
         self.token_index[slots] = self._token_rows(tokens)
@@ -135,7 +144,7 @@ class ReplayBuffer:
         truncated = np.asarray(truncated, np.bool_)
         self._write(
             envs, obs["rgb"], obs["tokens"], obs["objects"], obs["subgoals_done"],
-            action, reward, terminated, truncated, ~self.prev_done,
+            action, reward, terminated, truncated, ~self.prev_done, obs.get("action_mask"),
         )
         self.prev_done = terminated | truncated
 
@@ -153,6 +162,7 @@ class ReplayBuffer:
             envs, next_obs["rgb"][envs], np.asarray(next_obs["tokens"])[envs],
             np.asarray(next_obs["objects"])[envs], np.asarray(next_obs["subgoals_done"])[envs],
             z.astype(np.int32), z.astype(np.float32), False, False, False,
+            None if next_obs.get("action_mask") is None else np.asarray(next_obs["action_mask"])[envs],
         )
         self.prev_done[:] = False
 
@@ -197,12 +207,15 @@ class ReplayBuffer:
         return ok, ret, steps, term
 
     def _gather(self, slots: np.ndarray) -> dict[str, np.ndarray]:
-        return {
+        out = {
             "rgb": self.rgb[slots],
             "tokens": self.token_table[self.token_index[slots]],
             "objects": self.objects[slots].astype(np.int64),
             "subgoals_done": self.subgoals[slots].astype(np.int64),
         }
+        if self.num_actions:
+            out["action_mask"] = np.unpackbits(self.mask[slots], axis=1, count=self.num_actions).astype(np.bool_)
+        return out
 
     def sample(self, batch_size: int, rng: np.random.Generator) -> dict[str, Any]:
         """A batch of transitions, uniformly over valid starts: ``obs`` and ``next_obs``
@@ -249,7 +262,7 @@ class ReplayBuffer:
         return self.bytes_per_slot() * self.capacity + self.token_table.nbytes
 
     # ----------------------------------------------------------------- state io
-    _SLOT_ARRAYS = ("rgb", "objects", "token_index", "subgoals", "action", "reward",
+    _SLOT_ARRAYS = ("rgb", "objects", "token_index", "subgoals", "action", "reward", "mask",
                     "terminated", "truncated", "valid")
 
     def state_arrays(self) -> dict[str, np.ndarray]:

@@ -27,6 +27,7 @@ import csv
 import dataclasses
 import functools
 import inspect
+import multiprocessing
 import random
 import signal
 import sys
@@ -61,6 +62,8 @@ class Args:
     """experiment name, the prefix of the default run name"""
     run_name: str = ""
     """folder under runs/ (default: <exp_name>__<model>__<encoder>__<seed>__<unix time>); needed with --resume"""
+    runs_dir: str = "runs"
+    """parent folder of the run folders"""
     seed: int = 1
     """seed of python, numpy and torch RNGs and of the envs"""
     torch_threads: int = 2
@@ -75,6 +78,8 @@ class Args:
     """Q-network: ours | no_cross_modal | full | rnn | gated_attention"""
     encoder: str = "nature"
     """image encoder: nature (the paper's, 1.7M parameters) | small (CPU-friendly)"""
+    amp_bf16: bool = False
+    """run the image encoder in bfloat16 autocast (heads stay float32; ~20% faster Nature-CNN updates with AMX)"""
 
     # curriculum and envs
     curriculum: str = "pickup,place_slice"
@@ -121,6 +126,10 @@ class Args:
     """final epsilon of each stage"""
     exploration_fraction: float = 0.2
     """fraction of a stage's budget over which epsilon anneals linearly"""
+    env_mask: bool = True
+    """act (greedy and random) and take the Double-DQN target's argmax only over actions the env's info["action_mask"] allows (stored in the replay, 27 B per transition)"""
+    explore_mask: str = "objects"
+    """random actions drawn from: objects (navigation + interactions on the objects in view) | env (the env's info["action_mask"]: what can succeed now)"""
     reset_replay_each_stage: bool = False
     """empty the replay buffer when a new stage starts (default: keep the earlier stage's data)"""
 
@@ -164,21 +173,28 @@ def _str2bool(text: str) -> bool:
     raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
 
 
-def parse_args(argv=None) -> tuple[Args, set[str]]:
-    """Args from the command line, and the names of the fields given on it."""
+def build_parser() -> argparse.ArgumentParser:
+    """An argparse parser with one flag per Args field (defaults suppressed, to tell given flags)."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     docs = _field_docs(Args)
     defaults = Args()
     for f in dataclasses.fields(Args):
         flag = "--" + f.name.replace("_", "-")
         default = getattr(defaults, f.name)
-        kwargs = dict(default=argparse.SUPPRESS, help=f"{docs.get(f.name, '')} (default: {default})")
+        text = f"{docs.get(f.name, '')} (default: {default})".replace("%", "%%")  # argparse %-formats help
+        kwargs = dict(default=argparse.SUPPRESS, help=text)
         if isinstance(default, bool):
             parser.add_argument(flag, type=_str2bool, nargs="?", const=True, metavar="BOOL", **kwargs)
         else:
             parser.add_argument(flag, type=type(default), metavar=type(default).__name__.upper(), **kwargs)
-    given = vars(parser.parse_args(argv))
+    return parser
+
+
+def parse_args(argv=None) -> tuple[Args, set[str]]:
+    """Args from the command line, and the names of the fields given on it."""
+    defaults = Args()
+    given = vars(build_parser().parse_args(argv))
     args = dataclasses.replace(defaults, **given)
     return args, set(given)
 
@@ -190,16 +206,18 @@ def check_args(args: Args) -> list[str]:
     bad = [s for s in stages if s not in STAGES]
     if not stages or bad:
         raise SystemExit(f"--curriculum takes stages from {', '.join(STAGES)}, got {args.curriculum!r}")
+    if args.explore_mask not in ("objects", "env"):
+        raise SystemExit(f"--explore-mask must be objects or env, got {args.explore_mask!r}")
     if args.vector not in ("async", "sync"):
         raise SystemExit(f"--vector must be async or sync, got {args.vector!r}")
-    if args.resume and not args.run_name:
-        raise SystemExit("--resume needs --run-name (the folder under runs/ to continue)")
     return stages
 
 
 # ------------------------------------------------------------------------ envs
 def _env_thunk(split: str, tasks, max_steps: int, ignore_sigint: bool):
-    if ignore_sigint:  # Ctrl-C is for the learner, which saves and then closes the workers
+    # Ctrl-C is for the learner, which saves and then closes the workers. (AsyncVectorEnv also
+    # calls this thunk once in the learner itself, for the spaces.)
+    if ignore_sigint and multiprocessing.parent_process() is not None:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
     import kitchen_mj  # noqa: F401  (registers the env id)
 
@@ -212,7 +230,11 @@ def make_envs(args: Args, split: str, tasks) -> gym.vector.VectorEnv:
         fns = [functools.partial(_env_thunk, split, tasks, args.max_steps, False)] * args.num_envs
         return gym.vector.SyncVectorEnv(fns, autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP)
     fns = [functools.partial(_env_thunk, split, tasks, args.max_steps, True)] * args.num_envs
-    return gym.vector.AsyncVectorEnv(fns, context="spawn", autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP)
+    # shared_memory=False: gymnasium 1.4 reads a Text space out of shared memory only once, at
+    # construction, so with shared memory every batched instruction would stay blank
+    # (tests/kitchen_mj/test_vector_env.py shows it). Pipes carry the real instruction.
+    return gym.vector.AsyncVectorEnv(fns, context="spawn", shared_memory=False,
+                                     autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP)
 
 
 def stage_budget(args: Args, stage: str) -> int:
@@ -224,8 +246,16 @@ def eval_splits(args: Args, stage: str) -> list[str]:
     return [s.strip() for s in text.split(",") if s.strip()]
 
 
+def with_mask(obs_b: dict, info: dict, use: bool) -> dict:
+    """Model inputs plus the env's action mask (batched or single), when the run uses it."""
+    if use:
+        mask = np.asarray(info["action_mask"], np.bool_)
+        obs_b["action_mask"] = mask.reshape(len(obs_b["rgb"]), -1)
+    return obs_b
+
+
 def evaluate(learner: DoubleDQN, encoder: ObsEncoder, env: gym.Env, episodes: int, epsilon: float, seed: int,
-             stop=lambda: False) -> dict[str, float]:
+             stop=lambda: False, use_mask: bool = True) -> dict[str, float]:
     """Success rate and mean return of the (epsilon-)greedy policy over fixed-seed episodes."""
     rng = np.random.default_rng(seed)
     successes, returns = [], []
@@ -233,7 +263,7 @@ def evaluate(learner: DoubleDQN, encoder: ObsEncoder, env: gym.Env, episodes: in
         obs, info = env.reset(seed=seed + ep)
         done, ret = False, 0.0
         while not done and not stop():
-            action = learner.act(to_tensors(encoder(obs), learner.device), epsilon, rng)[0]
+            action = learner.act(to_tensors(with_mask(encoder(obs), info, use_mask), learner.device), epsilon, rng)[0]
             obs, reward, terminated, truncated, info = env.step(int(action))
             ret += float(reward)
             done = terminated or truncated
@@ -315,10 +345,10 @@ _NULL = _NullSection()
 def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = None) -> dict:
     prof = profiler or Profiler()
     checkpoint = None
+    if args.resume and not args.run_name:
+        raise SystemExit("--resume needs --run-name (the folder under runs/ to continue)")
     if args.resume:
-        run_dir = Path("runs") / args.run_name
-        ckpt_path = run_dir / "checkpoint.pt"
-        checkpoint = load_checkpoint(ckpt_path)
+        checkpoint = load_checkpoint(Path(args.runs_dir) / args.run_name / "checkpoint.pt")
         # The run's own settings, except those given again on this command line.
         saved = {k: v for k, v in checkpoint["config"].items() if k not in given and k in Args.__dataclass_fields__}
         args = dataclasses.replace(args, **saved)
@@ -326,7 +356,7 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
     stages = check_args(args)
     if not args.run_name:
         args.run_name = f"{args.exp_name}__{args.model}__{args.encoder}__{args.seed}__{int(time.time())}"
-    run_dir = Path("runs") / args.run_name
+    run_dir = Path(args.runs_dir) / args.run_name
     run_dir.mkdir(parents=True, exist_ok=True)
     ckpt_path, replay_path = run_dir / "checkpoint.pt", run_dir / "replay.npz"
 
@@ -347,9 +377,11 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
     model_cfg = ModelConfig(name=args.model, num_objects=kitchen_mj.NUM_OBJECTS, vocab_size=len(vocab),
                             encoder=args.encoder)
     learner = DoubleDQN(model_cfg, lr=args.learning_rate, adam_eps=args.adam_eps, max_grad_norm=args.max_grad_norm,
-                        target_update_period=args.target_update_period, tau=args.tau, device=device)
+                        target_update_period=args.target_update_period, tau=args.tau, device=device,
+                        amp_bf16=args.amp_bf16)
     rb = ReplayBuffer(args.buffer_size, args.num_envs, max_objects=kitchen_mj.MAX_VISIBLE,
-                      max_tokens=language.MAX_TOKENS, n_step=args.n_step, gamma=args.gamma)
+                      max_tokens=language.MAX_TOKENS, n_step=args.n_step, gamma=args.gamma,
+                      num_actions=kitchen_mj.NUM_ACTIONS if args.env_mask else 0)
     counters = {"env_steps": 0, "updates": 0, "episodes": 0, "stage": 0, "stage_steps": 0, "updates_due": 0.0}
     epsilon = args.start_e
 
@@ -407,6 +439,7 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
     start_time = time.time()
     start_steps, start_updates = counters["env_steps"], learner.updates
     obs_b = None
+    last_eval_step = -1
 
     def stage_done() -> bool:
         return counters["stage_steps"] >= stage_budget(args, stages[counters["stage"]])
@@ -424,21 +457,26 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
         stage_start_e = args.start_e if counters["stage"] == 0 else args.finetune_start_e
         envs = make_envs(args, "train", stage)
         eval_envs: dict[str, gym.Env] = {}
-        obs, _ = envs.reset(seed=int(rng.integers(2**31 - 1)))
-        obs_b = encoder(obs)
+        obs, info = envs.reset(seed=int(rng.integers(2**31 - 1)))
+        if not all(str(text).strip() for text in obs["instruction"]):
+            raise RuntimeError(f"the vector env returned a blank instruction: {obs['instruction']!r}")
+        obs_b = with_mask(encoder(obs), info, args.env_mask)
         autoreset = np.zeros(args.num_envs, bool)
         ep_return = np.zeros(args.num_envs)
         ep_length = np.zeros(args.num_envs, np.int64)
         can_overlap = hasattr(envs, "step_async")
 
         def run_eval() -> None:
-            if args.eval_episodes <= 0:
+            nonlocal last_eval_step
+            if args.eval_episodes <= 0 or last_eval_step == counters["env_steps"]:
                 return
+            last_eval_step = counters["env_steps"]
             for split in eval_splits(args, stage):
                 if split not in eval_envs:
                     eval_envs[split] = _env_thunk(split, stage, args.max_steps, False)
                 res = evaluate(learner, encoder, eval_envs[split], args.eval_episodes, args.eval_epsilon,
-                               seed=10_000_019 + 1000 * counters["stage"], stop=lambda: interrupted)
+                               seed=10_000_019 + 1000 * counters["stage"], stop=lambda: interrupted,
+                               use_mask=args.env_mask)
                 if res["episodes"] < args.eval_episodes:
                     return
                 eval_results[f"{stage}/{split}"] = res["success_rate"]
@@ -450,7 +488,8 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
             epsilon = linear_schedule(stage_start_e, args.end_e, int(args.exploration_fraction * budget),
                                       counters["stage_steps"])
             with prof.section("act"):
-                actions = learner.act(to_tensors(obs_b, device), epsilon, rng)
+                env_mask = info.get("action_mask") if args.explore_mask == "env" else None
+                actions = learner.act(to_tensors(obs_b, device), epsilon, rng, env_mask)
 
             # Step the envs in their processes while the learner updates on what is stored.
             with prof.section("env"):
@@ -467,7 +506,7 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
                 next_obs, reward, terminated, truncated, info = envs.step_wait() if can_overlap else envs.step(actions)
             with prof.section("replay_add"):
                 rb.add(obs_b, actions, reward, terminated, truncated)
-                next_obs_b = encoder(next_obs)
+                next_obs_b = with_mask(encoder(next_obs), info, args.env_mask)
 
             # Episode bookkeeping; the step after a done was an autoreset step, not a real one.
             real = ~autoreset
@@ -490,7 +529,7 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
             prev_steps = counters["env_steps"]
             counters["env_steps"] += n_real
             counters["stage_steps"] += n_real
-            if len(rb) >= args.learning_starts:
+            if len(rb) >= max(args.learning_starts, 2 * (args.n_step + 1) * args.num_envs):
                 counters["updates_due"] += n_real * args.replay_ratio
             counters["updates"] = learner.updates
             bar.update(n_real)
@@ -555,5 +594,8 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
 
 if __name__ == "__main__":
     cli_args, cli_given = parse_args()
-    result = main(cli_args, cli_given)
+    try:
+        result = main(cli_args, cli_given)
+    except CheckpointError as err:
+        raise SystemExit(f"error: {err}") from None
     sys.exit(130 if result["interrupted"] else 0)

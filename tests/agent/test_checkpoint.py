@@ -15,8 +15,8 @@ from agent.checkpoint import (FORMAT_VERSION, CheckpointError, atomic_write, cap
 from agent.dqn import DoubleDQN
 from agent.models import ModelConfig
 from agent.replay import ReplayBuffer
-from tests.agent.test_dqn import _batch
-from tests.agent.test_replay import VectorStream, _fill, _frame_id
+from test_dqn import _batch  # sibling test module (pytest puts tests/agent on sys.path)
+from test_replay import VectorStream, _fill, _frame_id
 
 N, V = 6, 40
 

@@ -114,6 +114,18 @@ def test_act_epsilon_greedy_over_valid_actions():
     assert mask[np.arange(8), greedy].all()
 
 
+def test_act_explore_mask_narrows_random_actions():
+    learner = _learner()
+    obs = _obs(4, torch.Generator().manual_seed(5))
+    narrow = np.zeros((4, NUM_ACTIONS), bool)
+    narrow[:3, [0, 4]] = True  # row 3 allows nothing: falls back to the objects mask
+    rng = np.random.default_rng(1)
+    rand = np.stack([learner.act(obs, 1.0, rng, explore_mask=narrow) for _ in range(100)])
+    assert set(np.unique(rand[:, :3])) == {0, 4}
+    mask = interaction_mask(obs["objects"], N).numpy()
+    assert mask[3, rand[:, 3]].all() and len(np.unique(rand[:, 3])) > 2
+
+
 def test_linear_schedule():
     assert linear_schedule(1.0, 0.1, 100, 0) == 1.0
     assert linear_schedule(1.0, 0.1, 100, 50) == pytest.approx(0.55)
@@ -143,3 +155,39 @@ def test_fused_adam_and_channels_last():
     assert learner.optimizer.defaults.get("fused") in (True, None)
     conv = [m for m in learner.online.modules() if isinstance(m, nn.Conv2d)]
     assert conv and all(m.weight.is_contiguous(memory_format=torch.channels_last) for m in conv)
+
+
+def test_amp_bf16_encoder_trains_and_keeps_checkpoint_keys():
+    plain = _learner()
+    amp = _learner(amp_bf16=True, lr=1e-3, target_update_period=10_000)
+    assert plain.online.state_dict().keys() == amp.online.state_dict().keys()
+    batch = _batch(16, seed=4)
+    with torch.no_grad():
+        before = float(amp.loss(batch)[0])
+    for _ in range(20):
+        amp.update(batch)
+    with torch.no_grad():
+        after = float(amp.loss(batch)[0])
+        e_obs = amp.online.encoder(batch["obs"]["rgb"])
+    assert after < before and e_obs.dtype == torch.float32
+
+
+def test_env_action_mask_narrows_greedy_acting_and_the_target():
+    """With the env's action_mask in the observation, a failed (no-op) interaction can never be
+    the greedy choice, neither when acting nor in the Double-DQN target."""
+    learner = _learner()
+    batch = _batch(seed=4)
+    nxt = dict(batch["next_obs"])
+    env_mask = torch.zeros(32, NUM_ACTIONS, dtype=torch.bool)
+    env_mask[:, 4] = True  # only "turn left" can succeed
+    learner.online = _PreferInvalid(learner.online)
+    assert not (learner.greedy(nxt) == 4).all()
+    nxt["action_mask"] = env_mask
+    assert (learner.greedy(nxt) == 4).all()
+    args = (nxt["rgb"], nxt["tokens"], nxt["objects"], nxt["subgoals_done"])
+    with torch.no_grad():
+        want = batch["ret"] + batch["discount"] * learner.target(*args).q[:, 4]
+    torch.testing.assert_close(learner.td_target(nxt, batch["ret"], batch["discount"]), want)
+    rng = np.random.default_rng(0)
+    rand = np.stack([learner.act(nxt, 1.0, rng) for _ in range(20)])
+    assert (rand == 4).all()

@@ -228,3 +228,23 @@ def test_state_round_trip_and_wraparound():
     np.testing.assert_array_equal(a["obs"]["rgb"], b["obs"]["rgb"])
     with pytest.raises(ValueError, match="num_envs"):
         ReplayBuffer(80, 4, max_objects=K, max_tokens=L).load_state_arrays(state)
+
+
+def test_action_masks_are_stored_as_bits_and_come_back_with_next_obs():
+    rng = np.random.default_rng(7)
+    A = 211
+    buf = ReplayBuffer(64, 1, max_objects=K, max_tokens=L, n_step=1, gamma=GAMMA, num_actions=A)
+    masks = rng.random((40, A)) < 0.3
+    for t in range(40):
+        obs = {"rgb": np.full((1, 84, 84, 3), t, np.uint8), "tokens": np.ones((1, L), np.int64),
+               "objects": np.full((1, K), t, np.int64), "subgoals_done": np.zeros(1, np.int64),
+               "action_mask": masks[t][None]}
+        buf.add(obs, np.array([t]), np.zeros(1), np.zeros(1, bool), np.zeros(1, bool))
+    assert buf.mask.shape[1] == (A + 7) // 8 and buf.mask.dtype == np.uint8
+    b = buf.sample(32, rng)
+    t0, t1 = b["obs"]["objects"][:, 0], b["next_obs"]["objects"][:, 0]
+    np.testing.assert_array_equal(b["obs"]["action_mask"], masks[t0])
+    np.testing.assert_array_equal(b["next_obs"]["action_mask"], masks[t1])
+    with pytest.raises(ValueError, match="action_mask"):
+        buf.add({k: v for k, v in obs.items() if k != "action_mask"}, np.array([0]), np.zeros(1),
+                np.zeros(1, bool), np.zeros(1, bool))

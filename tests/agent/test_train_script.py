@@ -1,0 +1,138 @@
+"""scripts/train.py end to end in a subprocess (tiny budgets, the real env and network): it
+writes a checkpoint and logs, --resume continues with the same counters, Ctrl-C saves."""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+ROOT = Path(__file__).resolve().parents[2]
+SCRIPT = ROOT / "scripts" / "train.py"
+TINY = ["--encoder", "small", "--buffer-size", "2000", "--learning-starts", "40", "--batch-size", "8",
+        "--max-steps", "15", "--log-every", "20", "--eval-episodes", "1", "--eval-every", "0",
+        "--progress", "false", "--torch-threads", "1"]
+
+
+def _run(args: list[str], timeout: float = 120) -> subprocess.CompletedProcess:
+    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
+    proc = subprocess.run([sys.executable, str(SCRIPT), *args], cwd=ROOT, env=env, capture_output=True,
+                          text=True, timeout=timeout)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    return proc
+
+
+def _counters(path: Path) -> dict:
+    return torch.load(path, map_location="cpu", weights_only=True)["counters"]
+
+
+def _csv(path: Path) -> list[dict]:
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def _load_train_module():
+    spec = importlib.util.spec_from_file_location("train_under_test", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses resolve string annotations through sys.modules
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_help_lists_every_field():
+    train = _load_train_module()
+    text = train.build_parser().format_help()
+    import dataclasses
+
+    docs = train._field_docs(train.Args)
+    for f in dataclasses.fields(train.Args):
+        assert "--" + f.name.replace("_", "-") in text
+        assert docs.get(f.name), f"field {f.name} has no docstring"
+    args, given = train.parse_args(["--save-replay", "false", "--resume", "--num-envs", "3"])
+    assert args.save_replay is False and args.resume is True and args.num_envs == 3
+    assert given == {"save_replay", "resume", "num_envs"}
+
+
+def test_train_curriculum_then_resume(tmp_path):
+    runs = str(tmp_path)
+    first = _run(["--run-name", "tiny", "--runs-dir", runs, "--num-envs", "2", "--vector", "async",
+                  "--curriculum", "pickup,place_slice", "--pickup-steps", "120", "--place-slice-steps", "60",
+                  "--save-every", "100", "--n-step", "2", *TINY])
+    run = tmp_path / "tiny"
+    assert (run / "checkpoint.pt").is_file() and (run / "checkpoint.pt.prev").is_file()
+    assert (run / "replay.npz").is_file()
+    with np.load(run / "replay.npz") as replay:  # real instructions reached the buffer, not blanks
+        tokens = replay["token_table"]
+    assert len(tokens) >= 2 and ((tokens != 0).sum(axis=1) >= 3).all(), tokens[:, :8]
+    assert list(run.glob("events.out.tfevents.*"))
+    c1 = _counters(run / "checkpoint.pt")
+    assert c1["stage"] == 1 and c1["stage_steps"] >= 60 and c1["env_steps"] >= 180
+    assert c1["updates"] > 0 and c1["episodes"] > 0
+    rows = _csv(run / "metrics.csv")
+    tags = {r["tag"] for r in rows}
+    for tag in ("charts/episode_return", "charts/epsilon", "charts/sps", "losses/td_loss", "losses/q_mean",
+                "eval/unseen_desc/success_rate", "eval/obj_obj/success_rate", "eval/task_obj/success_rate"):
+        assert tag in tags, tag
+    assert re.search(r"^done: run=tiny env_steps=\d+", first.stdout, re.M), first.stdout
+
+    second = _run(["--run-name", "tiny", "--runs-dir", runs, "--resume", "--place-slice-steps", "120"])
+    m = re.search(r"resumed from .*: env_steps=(\d+) updates=(\d+) episodes=(\d+) stage=(\w+) stage_steps=(\d+)",
+                  second.stdout)
+    assert m, second.stdout
+    assert [int(m[1]), int(m[2]), int(m[3]), m[4], int(m[5])] == [
+        c1["env_steps"], c1["updates"], c1["episodes"], "place_slice", c1["stage_steps"]]
+    assert "replay: " in second.stdout and "transitions from" in second.stdout
+    c2 = _counters(run / "checkpoint.pt")
+    assert c2["stage"] == 1 and c2["stage_steps"] >= 120
+    assert c2["env_steps"] - c1["env_steps"] == c2["stage_steps"] - c1["stage_steps"]
+    assert c2["updates"] > c1["updates"] and c2["episodes"] >= c1["episodes"]
+    # The CSV continues: the resumed run appended rows at steps past the first run's end.
+    rows2 = _csv(run / "metrics.csv")
+    assert len(rows2) > len(rows)
+    assert all(int(r["step"]) >= c1["env_steps"] for r in rows2[len(rows):])
+    saved = torch.load(run / "checkpoint.pt", weights_only=True)
+    assert saved["config"]["n_step"] == 2 and saved["config"]["place_slice_steps"] == 120
+
+
+def test_sigint_saves_before_exit(tmp_path):
+    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
+    args = ["--run-name", "sig", "--runs-dir", str(tmp_path), "--num-envs", "1", "--vector", "sync",
+            "--curriculum", "pickup", "--pickup-steps", "1000000", "--save-replay", "false", *TINY]
+    proc = subprocess.Popen([sys.executable, str(SCRIPT), *args], cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    metrics = tmp_path / "sig" / "metrics.csv"
+    try:
+        deadline = time.time() + 90
+        while time.time() < deadline and proc.poll() is None:
+            if metrics.exists() and len(metrics.read_text().splitlines()) > 5:
+                break
+            time.sleep(0.5)
+        assert proc.poll() is None, proc.communicate()[1][-3000:]
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err[-3000:]
+    assert out.startswith("interrupted: run=sig") or "interrupted: run=sig" in out
+    c = _counters(tmp_path / "sig" / "checkpoint.pt")
+    assert c["env_steps"] > 0 and c["stage"] == 0
+    assert not (tmp_path / "sig" / "replay.npz").exists()
+
+
+@pytest.mark.parametrize("bad", [["--model", "transformer"], ["--curriculum", "slice"], ["--resume"]])
+def test_bad_arguments_exit_with_a_message(bad):
+    proc = subprocess.run([sys.executable, str(SCRIPT), *bad, "--runs-dir", "/nonexistent"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode != 0
+    assert re.search(r"--model|--curriculum|--resume", proc.stderr), proc.stderr[-2000:]
