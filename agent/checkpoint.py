@@ -36,7 +36,7 @@ import numpy as np
 import torch
 
 FORMAT_VERSION = 1
-REPLAY_FORMAT_VERSION = 1
+REPLAY_FORMAT_VERSION = 2  # 2: per-slot action masks (1 bit per action)
 
 
 class CheckpointError(RuntimeError):
