@@ -22,7 +22,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from agent.models import ModelConfig, build_model, interaction_mask
+from agent.models import ModelConfig, TextEncoding, build_model, detach_text, interaction_mask
 
 OBS_FIELDS = ("rgb", "tokens", "objects", "subgoals_done")
 
@@ -45,17 +45,21 @@ def make_adam(params, lr: float, eps: float = 1.5e-4) -> torch.optim.Adam:
 
 
 def autocast_encoder(model: nn.Module, dtype: torch.dtype = torch.bfloat16) -> bool:
-    """Run ``model.encoder`` (the CNN, most of the compute) under CPU/CUDA autocast and hand its
-    features back as float32, so the attention and Q heads stay in full precision. Weights and
-    their checkpoints are unchanged (fp32 master weights). Returns False for a model without an
-    ``encoder.forward`` path (e.g. one that calls the encoder's parts directly)."""
+    """Let ``model.encoder`` (the CNN, most of the compute) run under CPU/CUDA autocast and hand
+    its features back as float32, so the attention and Q heads stay in full precision. Autocast
+    is on only while ``model.encoder.amp_active`` is True (the learner sets it for its updates;
+    acting on a few frames is faster in float32). Weights and their checkpoints are unchanged
+    (fp32 master weights). Returns False for a model without an ``encoder``."""
     encoder = getattr(model, "encoder", None)
     if encoder is None:
         return False
     inner = type(encoder).forward
     device_type = next(encoder.parameters()).device.type
+    encoder.amp_active = False
 
     def forward(rgb):
+        if not encoder.amp_active:
+            return inner(encoder, rgb)
         with torch.autocast(device_type, dtype=dtype):
             out = inner(encoder, rgb)
         return out.float()
@@ -79,6 +83,22 @@ def valid_actions(obs: Mapping[str, torch.Tensor], num_objects: int) -> torch.Te
 
 def _inputs(obs: Mapping[str, torch.Tensor]) -> tuple[torch.Tensor, ...]:
     return tuple(obs[k] for k in OBS_FIELDS)
+
+
+class _Autocast:
+    """Turns the encoders' bfloat16 autocast on for the duration of an update."""
+
+    def __init__(self, models, enabled: bool):
+        self.encoders = [m.encoder for m in models] if enabled else []
+
+    def __enter__(self):
+        for e in self.encoders:
+            e.amp_active = True
+
+    def __exit__(self, *exc):
+        for e in self.encoders:
+            e.amp_active = False
+        return False
 
 
 class DoubleDQN:
@@ -126,9 +146,10 @@ class DoubleDQN:
 
     # ----------------------------------------------------------------- acting
     @torch.no_grad()
-    def greedy(self, obs: Mapping[str, torch.Tensor]) -> torch.Tensor:
-        """argmax over valid actions of the online net, (B,) int64."""
-        q = self.online(*_inputs(obs)).q
+    def greedy(self, obs: Mapping[str, torch.Tensor], text: TextEncoding | None = None) -> torch.Tensor:
+        """argmax over valid actions of the online net, (B,) int64 (``text``: the online net's
+        encoding of ``obs["tokens"]``, if already computed)."""
+        q = self.online(*_inputs(obs), text=text).q
         return q.masked_fill(~valid_actions(obs, self.cfg.num_objects), float("-inf")).argmax(dim=1)
 
     def act(self, obs: Mapping[str, torch.Tensor], epsilon: float, rng: np.random.Generator,
@@ -157,16 +178,26 @@ class DoubleDQN:
 
     # --------------------------------------------------------------- learning
     @torch.no_grad()
-    def td_target(self, next_obs: Mapping[str, torch.Tensor], ret: torch.Tensor, discount: torch.Tensor) -> torch.Tensor:
-        """y = G + d * Q_target(s', argmax_{valid a'} Q_online(s', a'))."""
-        a_star = self.greedy(next_obs)
+    def td_target(self, next_obs: Mapping[str, torch.Tensor], ret: torch.Tensor, discount: torch.Tensor,
+                  online_text: TextEncoding | None = None) -> torch.Tensor:
+        """y = G + d * Q_target(s', argmax_{valid a'} Q_online(s', a')). ``online_text``: the
+        online net's encoding of ``next_obs["tokens"]``, if already computed."""
+        a_star = self.greedy(next_obs, text=online_text)
         q_next = self.target(*_inputs(next_obs)).q.gather(1, a_star[:, None]).squeeze(1)
         return ret + discount * q_next
 
     def loss(self, batch: Mapping[str, Any]) -> tuple[torch.Tensor, torch.Tensor]:
-        """Huber TD loss of a batch and Q(s, a) of the taken actions."""
-        y = self.td_target(batch["next_obs"], batch["ret"], batch["discount"])
-        q = self.online(*_inputs(batch["obs"])).q.gather(1, batch["action"][:, None]).squeeze(1)
+        """Huber TD loss of a batch and Q(s, a) of the taken actions.
+
+        A transition's s and s' belong to one episode, so they carry the same instruction: the
+        online net encodes it once, and the argmax over s' reuses that encoding (detached).
+        The check is exact, so a batch whose instructions differ is encoded twice."""
+        obs, next_obs = batch["obs"], batch["next_obs"]
+        with _Autocast((self.online, self.target), self.amp_bf16):
+            text = self.online.text(obs["tokens"])
+            shared = detach_text(text) if torch.equal(obs["tokens"], next_obs["tokens"]) else None
+            y = self.td_target(next_obs, batch["ret"], batch["discount"], online_text=shared)
+            q = self.online(*_inputs(obs), text=text).q.gather(1, batch["action"][:, None]).squeeze(1)
         return F.smooth_l1_loss(q, y), q.detach()
 
     def update(self, batch: Mapping[str, Any]) -> dict[str, float]:

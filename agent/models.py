@@ -12,8 +12,10 @@ Models (``ModelConfig.name``):
 * ``"full"``: as ``"ours"`` but with the atomic Q_int^full (Eq. 6) (ablation (b)).
 * ``"rnn"``, ``"gated_attention"``: the baselines (a fixed instruction encoding).
 
-Every model's ``forward(rgb, tokens, objects, subgoals_done)`` returns a
-``ModelOutput``; Q-values of interactions on objects absent from ``objects`` are
+Every model's ``forward(rgb, tokens, objects, subgoals_done, text=None)`` returns a
+``ModelOutput``; ``text`` is an optional ``TextEncoding`` of ``tokens`` from the
+model's own ``text`` module (the Double-DQN update encodes an instruction batch once for
+s and s'). Q-values of interactions on objects absent from ``objects`` are
 set to ``MASKED_Q``. Instructions are 0-padded at the end (``PAD = 0``).
 """
 
@@ -36,6 +38,8 @@ __all__ = [
     "ENCODERS",
     "ModelConfig",
     "ModelOutput",
+    "TextEncoding",
+    "detach_text",
     "interaction_mask",
     "build_model",
     "count_parameters",
@@ -77,6 +81,19 @@ class ModelConfig:
     @property
     def num_actions(self) -> int:
         return NUM_NAV + NUM_INTERACTIONS * self.num_objects
+
+
+class TextEncoding(NamedTuple):
+    """An instruction batch run through ``InstructionEncoder``; reusable for any observation
+    batch with the same instructions (e.g. s and s' of a transition)."""
+
+    states: torch.Tensor  # (B, L', D) GRU states H
+    valid: torch.Tensor  # (B, L') bool, real tokens
+    final: torch.Tensor  # (B, D) state at each row's last token
+
+
+def detach_text(text: "TextEncoding") -> "TextEncoding":
+    return TextEncoding(*(t.detach() for t in text))
 
 
 class ModelOutput(NamedTuple):
@@ -127,7 +144,7 @@ class InstructionEncoder(nn.Module):
         self.embedding = nn.Embedding(vocab_size, embed_dim, padding_idx=0)
         self.gru = nn.GRU(embed_dim, embed_dim, batch_first=True)
 
-    def forward(self, tokens: torch.Tensor):
+    def forward(self, tokens: torch.Tensor) -> TextEncoding:
         """tokens (B, L) -> H (B, L', D), valid (B, L') bool, final (B, D); L' = max length."""
         tokens = tokens.long()
         lengths = (tokens != 0).sum(dim=1).clamp_(min=1)
@@ -136,7 +153,7 @@ class InstructionEncoder(nn.Module):
         h, _ = self.gru(self.embedding(tokens))
         valid = torch.arange(lmax, device=tokens.device)[None, :] < lengths[:, None]
         final = h[torch.arange(h.shape[0], device=h.device), lengths - 1]
-        return h, valid, final
+        return TextEncoding(h, valid, final)
 
 
 class SubgoalAttention(nn.Module):
@@ -204,11 +221,11 @@ class AttentionQNet(nn.Module):
         else:
             self.f_int = _mlp(ctx, cfg.hidden, NUM_INTERACTIONS * n)
 
-    def forward(self, rgb, tokens, objects, subgoals_done) -> ModelOutput:
+    def forward(self, rgb, tokens, objects, subgoals_done, text: TextEncoding | None = None) -> ModelOutput:
         n = self.cfg.num_objects
         objects = objects.long()
         e_obs = self.encoder(rgb)
-        h, tok_valid, _ = self.text(tokens)
+        h, tok_valid, _ = self.text(tokens) if text is None else text
         n_sg = subgoals_done.long().clamp(0, self.cfg.max_subgoals)
         t_sg, w_text = self.subgoal_attention(self.subgoal_embedding(n_sg), h, tok_valid)
         w_obj = None
@@ -246,9 +263,9 @@ class RNNQNet(nn.Module):
         self.subgoal_embedding = nn.Embedding(cfg.max_subgoals + 1, d)
         self.head = _mlp(cfg.cnn_features + 2 * d, cfg.hidden, cfg.num_actions)
 
-    def forward(self, rgb, tokens, objects, subgoals_done) -> ModelOutput:
+    def forward(self, rgb, tokens, objects, subgoals_done, text: TextEncoding | None = None) -> ModelOutput:
         e_obs = self.encoder(rgb)
-        _, _, instr = self.text(tokens)
+        _, _, instr = self.text(tokens) if text is None else text
         s = self.subgoal_embedding(subgoals_done.long().clamp(0, self.cfg.max_subgoals))
         q = self.head(torch.cat([e_obs, instr, s], dim=1))
         return ModelOutput(_apply_mask(q, objects, self.cfg.num_objects), None, None)
@@ -272,9 +289,9 @@ class GatedAttentionQNet(nn.Module):
         self.subgoal_embedding = nn.Embedding(cfg.max_subgoals + 1, d)
         self.head = _mlp(cfg.cnn_features + d, cfg.hidden, cfg.num_actions)
 
-    def forward(self, rgb, tokens, objects, subgoals_done) -> ModelOutput:
+    def forward(self, rgb, tokens, objects, subgoals_done, text: TextEncoding | None = None) -> ModelOutput:
         fmap = self.encoder.conv_map(rgb)
-        _, _, instr = self.text(tokens)
+        _, _, instr = self.text(tokens) if text is None else text
         gate = torch.sigmoid(self.gate(instr))[:, :, None, None]
         e = self.encoder.project(fmap * gate)
         s = self.subgoal_embedding(subgoals_done.long().clamp(0, self.cfg.max_subgoals))

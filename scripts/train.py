@@ -6,7 +6,7 @@
 
 Stages: "pickup" pre-trains on the 10 pickup task types (train descriptions), "place_slice"
 fine-tunes on the seen place and slice types (Table 2). Every ``--eval-every`` env steps the
-greedy policy is evaluated on held-out splits: unseen descriptions in the pickup stage, and
+greedy policy is evaluated: training and unseen descriptions in the pickup stage, and
 unseen descriptions, obj_obj and task_obj in the place/slice stage. Logs go to
 ``runs/<run_name>/`` (TensorBoard events and ``metrics.csv``: step, tag, value, wall time),
 checkpoints to ``runs/<run_name>/checkpoint.pt`` (+ ``replay.npz``). Ctrl-C saves and exits.
@@ -110,6 +110,8 @@ class Args:
     """transitions per gradient update"""
     replay_ratio: float = 0.25
     """gradient updates per env step (0.25: one update per 4 env steps)"""
+    update_burst: int = 4
+    """run the updates that are due in bursts of this many, back to back (the replay ratio holds on average; the weights stay in cache: ~13% more env steps/s in bench_train.py)"""
     learning_starts: int = 10_000
     """transitions in the replay buffer before updates start"""
     target_update_period: int = 1000
@@ -140,8 +142,8 @@ class Args:
     """episodes per evaluation split (0: no evaluation)"""
     eval_epsilon: float = 0.0
     """epsilon of the evaluation policy (0: greedy)"""
-    eval_splits_pickup: str = "unseen_desc"
-    """held-out splits evaluated in the pickup stage"""
+    eval_splits_pickup: str = "train,unseen_desc"
+    """splits evaluated in the pickup stage (train: its training descriptions)"""
     eval_splits_place_slice: str = "unseen_desc,obj_obj,task_obj"
     """held-out splits evaluated in the place/slice stage"""
     log_every: int = 1000
@@ -208,6 +210,8 @@ def check_args(args: Args) -> list[str]:
         raise SystemExit(f"--curriculum takes stages from {', '.join(STAGES)}, got {args.curriculum!r}")
     if args.explore_mask not in ("objects", "env"):
         raise SystemExit(f"--explore-mask must be objects or env, got {args.explore_mask!r}")
+    if args.update_burst < 1:
+        raise SystemExit(f"--update-burst must be >= 1, got {args.update_burst}")
     if args.vector not in ("async", "sync"):
         raise SystemExit(f"--vector must be async or sync, got {args.vector!r}")
     return stages
@@ -496,6 +500,8 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
                 if can_overlap:
                     envs.step_async(actions)
             n_updates = int(counters["updates_due"])
+            if n_updates < args.update_burst:
+                n_updates = 0
             counters["updates_due"] -= n_updates
             for _ in range(n_updates):
                 with prof.section("sample"):

@@ -68,8 +68,8 @@ class _PreferInvalid(nn.Module):
         super().__init__()
         self.net = net
 
-    def forward(self, rgb, tokens, objects, subgoals_done):
-        out = self.net(rgb, tokens, objects, subgoals_done)
+    def forward(self, rgb, tokens, objects, subgoals_done, text=None):
+        out = self.net(rgb, tokens, objects, subgoals_done, text=text)
         invalid = ~interaction_mask(objects, N)
         first_invalid = invalid.float().argmax(dim=1)
         q = out.q.clone()
