@@ -73,6 +73,8 @@ def main() -> None:
     p.add_argument("--num-envs", type=int, default=2, help="parallel envs")
     p.add_argument("--vector", default="async", help="async | sync")
     p.add_argument("--torch-threads", type=int, default=2, help="torch.set_num_threads of the learner")
+    p.add_argument("--update-burst", type=int, default=train.Args.update_burst,
+                   help="updates run back to back once due (train.py --update-burst)")
     p.add_argument("--replay-ratio", type=float, default=0.25, help="updates per env step")
     p.add_argument("--batch-size", type=int, default=32, help="batch size of an update")
     p.add_argument("--epsilon", type=float, default=0.1, help="fixed exploration rate (acting runs the net 1-eps of the time)")
@@ -90,7 +92,7 @@ def run(opts, runs_dir: str) -> None:
         run_name="bench", runs_dir=runs_dir, model=opts.model, encoder=opts.encoder, amp_bf16=opts.amp_bf16,
         curriculum="pickup",
         pickup_steps=opts.steps + opts.learning_starts, num_envs=opts.num_envs, vector=opts.vector,
-        torch_threads=opts.torch_threads, replay_ratio=opts.replay_ratio, batch_size=opts.batch_size,
+        torch_threads=opts.torch_threads, replay_ratio=opts.replay_ratio, update_burst=opts.update_burst, batch_size=opts.batch_size,
         learning_starts=opts.learning_starts, buffer_size=max(20_000, 2 * opts.steps), start_e=opts.epsilon,
         end_e=opts.epsilon, eval_episodes=0, save_every=0, save_replay=False, log_every=10**9, progress=False,
     )
@@ -104,7 +106,8 @@ def run(opts, runs_dir: str) -> None:
         raise SystemExit("no measurement window with updates: raise --steps")
     med = {k: float(np.median([r[k] for r in rows])) for k in rows[0]}
     print(f"bench_train: model={opts.model} encoder={opts.encoder} amp_bf16={opts.amp_bf16} num_envs={opts.num_envs} vector={opts.vector} "
-          f"torch_threads={opts.torch_threads} replay_ratio={opts.replay_ratio} batch={opts.batch_size} "
+          f"torch_threads={opts.torch_threads} replay_ratio={opts.replay_ratio} update_burst={opts.update_burst} "
+          f"batch={opts.batch_size} "
           f"epsilon={opts.epsilon} cpus={os.cpu_count()}")
     print(f"  windows={len(rows)} x {opts.window} env steps (median): env_steps/s={med['sps']:.1f} "
           f"updates/s={med['ups']:.2f}   (whole run incl. {prof.first_tick - prof.created:.0f} s start-up and "

@@ -76,7 +76,7 @@ def policy_factory(kind: str, checkpoint: str | None, seed: int):
     steps = policy.meta["counters"].get("env_steps", "?")
 
     def make(env):
-        return (lambda obs, info: policy.act({**obs, "instruction": str(obs["instruction"])})), policy.reset
+        return (lambda obs, info: policy.act({**obs, "instruction": str(obs["instruction"])}, info)), policy.reset
     return make, f"{cfg.name} ({cfg.encoder} encoder, {steps} env steps)"
 
 

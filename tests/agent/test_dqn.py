@@ -9,7 +9,7 @@ import torch
 from torch import nn
 
 from agent.dqn import DoubleDQN, linear_schedule
-from agent.models import ModelConfig, ModelOutput, interaction_mask
+from agent.models import MODEL_NAMES, ModelConfig, ModelOutput, interaction_mask
 
 N, K, L, V = 6, 5, 10, 40
 NUM_ACTIONS = 8 + 7 * N
@@ -191,3 +191,42 @@ def test_env_action_mask_narrows_greedy_acting_and_the_target():
     rng = np.random.default_rng(0)
     rand = np.stack([learner.act(nxt, 1.0, rng) for _ in range(20)])
     assert (rand == 4).all()
+
+
+def _reference_loss(learner: DoubleDQN, batch: dict) -> torch.Tensor:
+    """The Double-DQN loss written out, every forward pass encoding its own instruction."""
+    inputs = lambda o: (o["rgb"], o["tokens"], o["objects"], o["subgoals_done"])  # noqa: E731
+    with torch.no_grad():
+        valid = interaction_mask(batch["next_obs"]["objects"], N)
+        q_next_online = learner.online(*inputs(batch["next_obs"])).q.masked_fill(~valid, -torch.inf)
+        a_star = q_next_online.argmax(dim=1)
+        q_next = learner.target(*inputs(batch["next_obs"])).q.gather(1, a_star[:, None]).squeeze(1)
+        y = batch["ret"] + batch["discount"] * q_next
+    q = learner.online(*inputs(batch["obs"])).q.gather(1, batch["action"][:, None]).squeeze(1)
+    return torch.nn.functional.smooth_l1_loss(q, y)
+
+
+@pytest.mark.parametrize("name", MODEL_NAMES)
+def test_loss_with_the_shared_instruction_encoding_equals_separate_encodings(name):
+    """s and s' of a transition share their instruction, so the update encodes it once; the
+    loss and its gradients must be those of encoding it for each forward pass. A batch whose
+    s' instructions differ (not possible from the replay, but accepted) is encoded apart."""
+    learner = _learner(name=name, target_update_period=10_000)
+    with torch.no_grad():  # a target net that differs from the online one
+        for p in learner.target.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    same = _batch(seed=5)
+    same["next_obs"]["tokens"] = same["obs"]["tokens"].clone()
+    differ = _batch(seed=6)
+    assert not torch.equal(differ["obs"]["tokens"], differ["next_obs"]["tokens"])
+    params = list(learner.online.parameters())
+    for batch in (same, differ):
+        loss, _ = learner.loss(batch)
+        want = _reference_loss(learner, batch)
+        torch.testing.assert_close(loss, want)
+        got_g = torch.autograd.grad(loss, params, allow_unused=True)
+        want_g = torch.autograd.grad(want, params, allow_unused=True)
+        for g, w in zip(got_g, want_g):
+            assert (g is None) == (w is None)
+            if g is not None:
+                torch.testing.assert_close(g, w)
