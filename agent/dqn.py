@@ -44,6 +44,31 @@ def make_adam(params, lr: float, eps: float = 1.5e-4) -> torch.optim.Adam:
         return torch.optim.Adam(params, lr=lr, eps=eps)
 
 
+def cpu_has_amx_bf16() -> bool:
+    """Whether this CPU has AMX bfloat16 tiles (Linux /proc/cpuinfo), where the encoder's
+    bfloat16 convolutions are fast (measured: Nature-CNN update 30 -> 22.5 ms)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            return any(line.startswith("flags") and " amx_bf16" in line for line in f)
+    except OSError:
+        return False
+
+
+def resolve_amp_bf16(value: bool | str, device: torch.device | str = "cpu") -> bool:
+    """``--amp-bf16``: on | off | auto (on for a CPU learner with AMX bf16). Booleans (older
+    checkpoints' configs) pass through."""
+    if isinstance(value, bool):
+        return value
+    text = str(value).strip().lower()
+    if text in ("on", "true", "1", "yes"):
+        return True
+    if text in ("off", "false", "0", "no"):
+        return False
+    if text == "auto":
+        return torch.device(device).type == "cpu" and cpu_has_amx_bf16()
+    raise ValueError(f"amp_bf16 must be auto, on or off; got {value!r}")
+
+
 def autocast_encoder(model: nn.Module, dtype: torch.dtype = torch.bfloat16) -> bool:
     """Let ``model.encoder`` (the CNN, most of the compute) run under CPU/CUDA autocast and hand
     its features back as float32, so the attention and Q heads stay in full precision. Autocast

@@ -69,7 +69,8 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=4000, help="env steps to run (after learning starts)")
     p.add_argument("--encoder", default="nature", help="nature (the paper's) | small")
     p.add_argument("--model", default="ours", help="Q-network name")
-    p.add_argument("--amp-bf16", action="store_true", help="bfloat16 autocast for the image encoder")
+    p.add_argument("--amp-bf16", default="auto", choices=("auto", "on", "off"),
+                   help="bfloat16 autocast of the image encoder in updates (auto: on with AMX bf16)")
     p.add_argument("--num-envs", type=int, default=2, help="parallel envs")
     p.add_argument("--vector", default="async", help="async | sync")
     p.add_argument("--torch-threads", type=int, default=2, help="torch.set_num_threads of the learner")
@@ -105,7 +106,7 @@ def run(opts, runs_dir: str) -> None:
     if not rows:
         raise SystemExit("no measurement window with updates: raise --steps")
     med = {k: float(np.median([r[k] for r in rows])) for k in rows[0]}
-    print(f"bench_train: model={opts.model} encoder={opts.encoder} amp_bf16={opts.amp_bf16} num_envs={opts.num_envs} vector={opts.vector} "
+    print(f"bench_train: model={opts.model} encoder={opts.encoder} amp_bf16={opts.amp_bf16}->{train.resolve_amp_bf16(opts.amp_bf16)} num_envs={opts.num_envs} vector={opts.vector} "
           f"torch_threads={opts.torch_threads} replay_ratio={opts.replay_ratio} update_burst={opts.update_burst} "
           f"batch={opts.batch_size} "
           f"epsilon={opts.epsilon} cpus={os.cpu_count()}")

@@ -47,7 +47,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from agent.checkpoint import (CheckpointError, capture_rng, check_model_config, load_checkpoint,  # noqa: E402
                               load_replay, restore_rng, save_checkpoint, save_replay)
-from agent.dqn import DoubleDQN, batch_to_torch, linear_schedule  # noqa: E402
+from agent.dqn import DoubleDQN, batch_to_torch, linear_schedule, resolve_amp_bf16  # noqa: E402
 from agent.models import MODEL_NAMES, ModelConfig  # noqa: E402
 from agent.obs import ObsEncoder, to_tensors  # noqa: E402
 from agent.replay import ReplayBuffer  # noqa: E402
@@ -78,8 +78,8 @@ class Args:
     """Q-network: ours | no_cross_modal | full | rnn | gated_attention"""
     encoder: str = "nature"
     """image encoder: nature (the paper's, 1.7M parameters) | small (CPU-friendly)"""
-    amp_bf16: bool = False
-    """run the image encoder in bfloat16 autocast (heads stay float32; ~20% faster Nature-CNN updates with AMX)"""
+    amp_bf16: str = "auto"
+    """bfloat16 autocast of the image encoder inside updates (heads and acting stay float32): on | off | auto (on for a CPU with AMX bf16, where the Nature-CNN update is ~25% faster)"""
 
     # curriculum and envs
     curriculum: str = "pickup,place_slice"
@@ -210,6 +210,10 @@ def check_args(args: Args) -> list[str]:
         raise SystemExit(f"--curriculum takes stages from {', '.join(STAGES)}, got {args.curriculum!r}")
     if args.explore_mask not in ("objects", "env"):
         raise SystemExit(f"--explore-mask must be objects or env, got {args.explore_mask!r}")
+    try:
+        resolve_amp_bf16(args.amp_bf16)
+    except ValueError as err:
+        raise SystemExit(f"--amp-bf16: {err}") from None
     if args.update_burst < 1:
         raise SystemExit(f"--update-burst must be >= 1, got {args.update_burst}")
     if args.vector not in ("async", "sync"):
@@ -382,7 +386,7 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
                             encoder=args.encoder)
     learner = DoubleDQN(model_cfg, lr=args.learning_rate, adam_eps=args.adam_eps, max_grad_norm=args.max_grad_norm,
                         target_update_period=args.target_update_period, tau=args.tau, device=device,
-                        amp_bf16=args.amp_bf16)
+                        amp_bf16=resolve_amp_bf16(args.amp_bf16, device))
     rb = ReplayBuffer(args.buffer_size, args.num_envs, max_objects=kitchen_mj.MAX_VISIBLE,
                       max_tokens=language.MAX_TOKENS, n_step=args.n_step, gamma=args.gamma,
                       num_actions=kitchen_mj.NUM_ACTIONS if args.env_mask else 0)

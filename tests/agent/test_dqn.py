@@ -230,3 +230,13 @@ def test_loss_with_the_shared_instruction_encoding_equals_separate_encodings(nam
             assert (g is None) == (w is None)
             if g is not None:
                 torch.testing.assert_close(g, w)
+
+
+def test_amp_bf16_setting_resolves_on_off_auto_and_refuses_others():
+    from agent.dqn import cpu_has_amx_bf16, resolve_amp_bf16
+
+    assert resolve_amp_bf16("on") is True and resolve_amp_bf16("off") is False
+    assert resolve_amp_bf16(True) is True and resolve_amp_bf16(False) is False  # older configs
+    assert resolve_amp_bf16("auto", "cpu") is cpu_has_amx_bf16()
+    with pytest.raises(ValueError, match="auto, on or off"):
+        resolve_amp_bf16("maybe")
