@@ -62,3 +62,21 @@ class ObsEncoder:
 def to_tensors(batch: Mapping[str, np.ndarray], device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:
     """Numpy model inputs -> torch tensors on ``device`` (zero-copy on the CPU)."""
     return {k: torch.as_tensor(np.ascontiguousarray(v)).to(device, non_blocking=True) for k, v in batch.items()}
+
+
+def word_dropout(batch: Mapping[str, Any], rate: float, rng: np.random.Generator, unk: int = 1, pad: int = 0) -> None:
+    """Replace each real token of a sampled replay batch with ``unk`` with probability ``rate``,
+    in place, the same way in ``obs`` and ``next_obs`` (a transition's s and s' share one
+    instruction). Every word of the training descriptions is in the vocabulary, so without this
+    the ``<unk>`` embedding is never trained, yet held-out descriptions map their new words to
+    it. Padding is left alone."""
+    if not 0.0 <= rate < 1.0:
+        raise ValueError(f"word dropout rate must be in [0, 1), got {rate}")
+    if rate == 0.0:
+        return
+    tokens = batch["obs"]["tokens"]
+    nxt = batch["next_obs"]["tokens"]
+    same = np.all(tokens == nxt, axis=1)
+    drop = (tokens != pad) & (rng.random(tokens.shape) < rate)
+    tokens[drop] = unk
+    nxt[same] = tokens[same]

@@ -49,7 +49,7 @@ from agent.checkpoint import (CheckpointError, capture_rng, check_model_config, 
                               load_replay, restore_rng, save_checkpoint, save_replay)
 from agent.dqn import DoubleDQN, batch_to_torch, linear_schedule, resolve_amp_bf16  # noqa: E402
 from agent.models import MODEL_NAMES, ModelConfig  # noqa: E402
-from agent.obs import ObsEncoder, to_tensors  # noqa: E402
+from agent.obs import ObsEncoder, to_tensors, word_dropout  # noqa: E402
 from agent.replay import ReplayBuffer  # noqa: E402
 
 ENV_ID = "kitchen_mj/Kitchen-v0"
@@ -132,6 +132,8 @@ class Args:
     """act (greedy and random) and take the Double-DQN target's argmax only over actions the env's info["action_mask"] allows (stored in the replay, 27 B per transition)"""
     explore_mask: str = "objects"
     """random actions drawn from: objects (navigation + interactions on the objects in view) | env (the env's info["action_mask"]: what can succeed now)"""
+    word_dropout: float = 0.0
+    """probability of replacing each word of a sampled instruction with <unk> in updates (trains the <unk> embedding that held-out words map to)"""
     reset_replay_each_stage: bool = False
     """empty the replay buffer when a new stage starts (default: keep the earlier stage's data)"""
 
@@ -214,6 +216,8 @@ def check_args(args: Args) -> list[str]:
         resolve_amp_bf16(args.amp_bf16)
     except ValueError as err:
         raise SystemExit(f"--amp-bf16: {err}") from None
+    if not 0.0 <= args.word_dropout < 1.0:
+        raise SystemExit(f"--word-dropout must be in [0, 1), got {args.word_dropout}")
     if args.update_burst < 1:
         raise SystemExit(f"--update-burst must be >= 1, got {args.update_burst}")
     if args.vector not in ("async", "sync"):
@@ -509,7 +513,9 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
             counters["updates_due"] -= n_updates
             for _ in range(n_updates):
                 with prof.section("sample"):
-                    batch = batch_to_torch(rb.sample(args.batch_size, rng), device)
+                    sample = rb.sample(args.batch_size, rng)
+                    word_dropout(sample, args.word_dropout, rng, unk=language.UNK, pad=language.PAD)
+                    batch = batch_to_torch(sample, device)
                 with prof.section("update"):
                     last_losses = learner.update(batch)
             with prof.section("env"):
