@@ -50,3 +50,21 @@ def test_evaluate_prints_table_3():
 def test_make_pictures_writes_both_pictures(tmp_path):
     out = run("scripts/make_pictures.py")
     assert "kitchen.png" in out and "egocentric_strip.png" in out
+
+
+def test_plot_learning_overlays_runs_and_refuses_a_foreign_csv(tmp_path):
+    for name, shift in (("a", 0.0), ("b", 0.1)):
+        (tmp_path / name).mkdir()
+        rows = ["step,tag,value,wall_time"]
+        for i in range(1, 6):
+            rows += [f"{1000 * i},charts/success_rate,{0.1 * i + shift},{100.0 + 60 * i}",
+                     f"{1000 * i},eval/unseen_desc/success_rate,{0.1 * i},{100.0 + 60 * i}"]
+        (tmp_path / name / "metrics.csv").write_text("\n".join(rows) + "\n")
+    png = tmp_path / "curve.png"
+    out = run("scripts/plot_learning.py", str(png), str(tmp_path / "a" / "metrics.csv"),
+              str(tmp_path / "b" / "metrics.csv"), "--labels", "A,B", "--x", "minutes")
+    assert "wrote" in out and png.stat().st_size > 10_000
+    (tmp_path / "bad.csv").write_text("x,y\n1,2\n")
+    bad = subprocess.run([sys.executable, "scripts/plot_learning.py", str(png), str(tmp_path / "bad.csv")],
+                         cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert bad.returncode != 0 and "not a train.py metrics.csv" in bad.stderr
