@@ -98,20 +98,20 @@ class Args:
     # Double DQN
     buffer_size: int = 100_000
     """replay capacity in transitions (~21 KB each: 100k = 2.1 GB)"""
-    learning_rate: float = 1e-4
-    """Adam learning rate"""
+    learning_rate: float = 2.5e-4
+    """Adam learning rate (2.5e-4 learned the pickup stage about twice as fast as 1e-4 here)"""
     adam_eps: float = 1.5e-4
     """Adam epsilon"""
     gamma: float = 0.99
     """discount factor"""
-    n_step: int = 1
+    n_step: int = 3
     """n-step returns (1: the plain Double-DQN target)"""
     batch_size: int = 32
     """transitions per gradient update"""
     replay_ratio: float = 0.25
     """gradient updates per env step (0.25: one update per 4 env steps)"""
-    update_burst: int = 4
-    """run the updates that are due in bursts of this many, back to back (the replay ratio holds on average; the weights stay in cache: ~13% more env steps/s in bench_train.py)"""
+    update_burst: int = 1
+    """run the updates that are due in bursts of this many, back to back (the replay ratio holds on average); no gain measurable above this machine's noise so far"""
     learning_starts: int = 10_000
     """transitions in the replay buffer before updates start"""
     target_update_period: int = 1000
@@ -126,7 +126,7 @@ class Args:
     """epsilon at the start of a later stage (the agent is pre-trained)"""
     end_e: float = 0.05
     """final epsilon of each stage"""
-    exploration_fraction: float = 0.2
+    exploration_fraction: float = 0.1
     """fraction of a stage's budget over which epsilon anneals linearly"""
     env_mask: bool = True
     """act (greedy and random) and take the Double-DQN target's argmax only over actions the env's info["action_mask"] allows (stored in the replay, 27 B per transition)"""
