@@ -89,7 +89,14 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=1234)
     ap.add_argument("--max-steps", type=int, default=100)
     ap.add_argument("--json", default=None, help="also write the results here")
+    ap.add_argument("--tags", default="seen,obj_obj,task_obj,pickup",
+                    help="task tags whose columns to evaluate (comma-separated; e.g. pickup)")
     args = ap.parse_args(argv)
+    tags = {t.strip() for t in args.tags.split(",") if t.strip()}
+    known = {tag for _, _, tag in COLUMNS}
+    if not tags or tags - known:
+        ap.error(f"--tags takes tags from {', '.join(sorted(known))}; got {args.tags!r}")
+    columns = [c for c in COLUMNS if c[2] in tags]
     rows = [("checkpoint", c) for c in args.checkpoint] + [(p, None) for p in args.policy]
     if not rows:
         ap.error("give at least one --checkpoint or --policy")
@@ -98,11 +105,11 @@ def main(argv=None):
     for kind, ckpt in rows:
         make, label = policy_factory(kind, ckpt, args.seed)
         results[label] = {}
-        for col, split, tag in COLUMNS:
+        for col, split, tag in columns:
             mean, per_task = success_rate(make, split, tag, args.episodes, args.seed, args.max_steps)
             results[label][col] = {"success": mean, "per_task": dict(per_task)}
             print(f"  {label}: {col}: {mean:.2f}", file=sys.stderr, flush=True)
-    cols = [c for c, _, _ in COLUMNS]
+    cols = [c for c, _, _ in columns]
     print(f"\nTable 3 for kitchen_mj: task success rates ({args.episodes} episodes per task type and "
           f"column, seed {args.seed}, {time.time() - t0:.0f} s)\n")
     print("| model | " + " | ".join(cols) + " |")

@@ -68,3 +68,12 @@ def test_plot_learning_overlays_runs_and_refuses_a_foreign_csv(tmp_path):
     bad = subprocess.run([sys.executable, "scripts/plot_learning.py", str(png), str(tmp_path / "bad.csv")],
                          cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert bad.returncode != 0 and "not a train.py metrics.csv" in bad.stderr
+
+
+def test_evaluate_selects_columns_by_task_tag_and_refuses_unknown_tags():
+    out = run("scripts/evaluate.py", "--policy", "random", "--episodes", "1", "--max-steps", "3", "--tags", "pickup")
+    assert "| model | pickup / seen desc | pickup / unseen desc |" in out
+    assert "obj-obj" not in out
+    bad = subprocess.run([sys.executable, "scripts/evaluate.py", "--policy", "random", "--tags", "pickup,bogus"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert bad.returncode != 0 and "--tags takes tags from" in bad.stderr
