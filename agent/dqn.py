@@ -46,7 +46,7 @@ def make_adam(params, lr: float, eps: float = 1.5e-4) -> torch.optim.Adam:
 
 def cpu_has_amx_bf16() -> bool:
     """Whether this CPU has AMX bfloat16 tiles (Linux /proc/cpuinfo), where the encoder's
-    bfloat16 convolutions are fast (measured: Nature-CNN update 30 -> 22.5 ms)."""
+    bfloat16 convolutions run on the matrix units."""
     try:
         with open("/proc/cpuinfo") as f:
             return any(line.startswith("flags") and " amx_bf16" in line for line in f)

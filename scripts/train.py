@@ -79,7 +79,7 @@ class Args:
     encoder: str = "nature"
     """image encoder: nature (the paper's, 1.7M parameters) | small (CPU-friendly)"""
     amp_bf16: str = "auto"
-    """bfloat16 autocast of the image encoder inside updates (heads and acting stay float32): on | off | auto (on for a CPU with AMX bf16, where the Nature-CNN update is ~25% faster)"""
+    """bfloat16 autocast of the image encoder inside updates (heads and acting stay float32): on | off | auto (on for a CPU with AMX bf16)"""
 
     # curriculum and envs
     curriculum: str = "pickup,place_slice"
