@@ -35,6 +35,7 @@ __all__ = [
     "NUM_NAV",
     "NUM_INTERACTIONS",
     "MODEL_NAMES",
+    "TEXT_ENCODERS",
     "ENCODERS",
     "ModelConfig",
     "ModelOutput",
@@ -52,6 +53,7 @@ MASKED_Q: float = -1e8
 NUM_NAV: int = 8
 NUM_INTERACTIONS: int = 7
 MODEL_NAMES = ("ours", "no_cross_modal", "full", "rnn", "gated_attention")
+TEXT_ENCODERS = ("gru", "bigru")
 
 
 @dataclass(frozen=True)
@@ -66,12 +68,15 @@ class ModelConfig:
     cnn_features: int = 512
     encoder: str = "nature"
     max_subgoals: int = 4
+    text_encoder: str = "gru"
 
     def __post_init__(self):
         if self.name not in MODEL_NAMES:
             raise ValueError(f"unknown model name {self.name!r}; valid: {', '.join(MODEL_NAMES)}")
         if self.encoder not in ENCODERS:
             raise ValueError(f"unknown encoder {self.encoder!r}; valid: {', '.join(ENCODERS)}")
+        if self.text_encoder not in TEXT_ENCODERS:
+            raise ValueError(f"unknown text encoder {self.text_encoder!r}; valid: {', '.join(TEXT_ENCODERS)}")
         for field in ("num_objects", "vocab_size", "embed_dim", "hidden", "cnn_features"):
             if int(getattr(self, field)) < 1:
                 raise ValueError(f"{field} must be >= 1, got {getattr(self, field)!r}")
@@ -137,12 +142,19 @@ class InstructionEncoder(nn.Module):
     Instructions are 0-padded at the end, so a unidirectional GRU's states at real
     tokens do not depend on padding; the sequence is trimmed to the longest
     instruction of the batch and the final state is read at each row's last token.
+
+    ``bidirectional=True`` adds a second GRU that reads each instruction from its last
+    real token back to its first (padding never enters it); a token's state is the sum of
+    both directions' states, so H keeps size ``embed_dim`` and every state sees the whole
+    instruction. The final state is then the sum of the forward state at the last token
+    and the backward state at the first.
     """
 
-    def __init__(self, vocab_size: int, embed_dim: int):
+    def __init__(self, vocab_size: int, embed_dim: int, bidirectional: bool = False):
         super().__init__()
         self.embedding = nn.Embedding(vocab_size, embed_dim, padding_idx=0)
         self.gru = nn.GRU(embed_dim, embed_dim, batch_first=True)
+        self.gru_backward = nn.GRU(embed_dim, embed_dim, batch_first=True) if bidirectional else None
 
     def forward(self, tokens: torch.Tensor) -> TextEncoding:
         """tokens (B, L) -> H (B, L', D), valid (B, L') bool, final (B, D); L' = max length."""
@@ -150,9 +162,20 @@ class InstructionEncoder(nn.Module):
         lengths = (tokens != 0).sum(dim=1).clamp_(min=1)
         lmax = int(lengths.max())
         tokens = tokens[:, :lmax]
-        h, _ = self.gru(self.embedding(tokens))
-        valid = torch.arange(lmax, device=tokens.device)[None, :] < lengths[:, None]
-        final = h[torch.arange(h.shape[0], device=h.device), lengths - 1]
+        e = self.embedding(tokens)
+        h, _ = self.gru(e)
+        pos = torch.arange(lmax, device=tokens.device)[None, :]
+        valid = pos < lengths[:, None]
+        rows = torch.arange(h.shape[0], device=h.device)
+        final = h[rows, lengths - 1]
+        if self.gru_backward is not None:
+            # position i of the reversed row holds token len-1-i; padding stays at the end
+            rev = torch.where(valid, lengths[:, None] - 1 - pos, pos)
+            idx = rev[:, :, None].expand_as(e)
+            hb, _ = self.gru_backward(torch.gather(e, 1, idx))
+            hb = torch.gather(hb, 1, idx)  # the reversal is its own inverse
+            final = final + hb[:, 0]
+            h = h + hb
         return TextEncoding(h, valid, final)
 
 
@@ -208,7 +231,7 @@ class AttentionQNet(nn.Module):
         self.cross_modal = cross_modal
         d, n = cfg.embed_dim, cfg.num_objects
         self.encoder: ConvEncoder = build_encoder(cfg.encoder, cfg.cnn_features)
-        self.text = InstructionEncoder(cfg.vocab_size, d)
+        self.text = InstructionEncoder(cfg.vocab_size, d, cfg.text_encoder == "bigru")
         self.subgoal_embedding = nn.Embedding(cfg.max_subgoals + 1, d)
         self.subgoal_attention = SubgoalAttention(d)
         self.object_embedding = nn.Embedding(n + 1, d, padding_idx=0)
@@ -259,7 +282,7 @@ class RNNQNet(nn.Module):
         self.cfg = cfg
         d = cfg.embed_dim
         self.encoder: ConvEncoder = build_encoder(cfg.encoder, cfg.cnn_features)
-        self.text = InstructionEncoder(cfg.vocab_size, d)
+        self.text = InstructionEncoder(cfg.vocab_size, d, cfg.text_encoder == "bigru")
         self.subgoal_embedding = nn.Embedding(cfg.max_subgoals + 1, d)
         self.head = _mlp(cfg.cnn_features + 2 * d, cfg.hidden, cfg.num_actions)
 
@@ -284,7 +307,7 @@ class GatedAttentionQNet(nn.Module):
         self.cfg = cfg
         d = cfg.embed_dim
         self.encoder: ConvEncoder = build_encoder(cfg.encoder, cfg.cnn_features)
-        self.text = InstructionEncoder(cfg.vocab_size, d)
+        self.text = InstructionEncoder(cfg.vocab_size, d, cfg.text_encoder == "bigru")
         self.gate = nn.Linear(d, self.encoder.out_channels)
         self.subgoal_embedding = nn.Embedding(cfg.max_subgoals + 1, d)
         self.head = _mlp(cfg.cnn_features + d, cfg.hidden, cfg.num_actions)

@@ -9,6 +9,8 @@ from agent.models import (
     MODEL_NAMES,
     NUM_INTERACTIONS,
     NUM_NAV,
+    TEXT_ENCODERS,
+    InstructionEncoder,
     ModelConfig,
     build_model,
     count_parameters,
@@ -39,9 +41,9 @@ def make_batch(b=4, L=16, K=5, seed=0):
     return rgb, tokens, objects, subgoals
 
 
-def model(name, encoder="small", seed=0):
+def model(name, encoder="small", seed=0, text_encoder="gru"):
     torch.manual_seed(seed)
-    return build_model(ModelConfig(name, num_objects=N, vocab_size=V, encoder=encoder))
+    return build_model(ModelConfig(name, num_objects=N, vocab_size=V, encoder=encoder, text_encoder=text_encoder))
 
 
 def test_config_validation_lists_valid_choices():
@@ -49,6 +51,8 @@ def test_config_validation_lists_valid_choices():
         ModelConfig("transformer", N, V)
     with pytest.raises(ValueError, match="nature"):
         ModelConfig("ours", N, V, encoder="resnet")
+    with pytest.raises(ValueError, match="bigru"):
+        ModelConfig("ours", N, V, text_encoder="lstm")
     assert ModelConfig("ours", N, V).num_actions == NUM_NAV + NUM_INTERACTIONS * N
 
 
@@ -89,11 +93,12 @@ def test_shapes_and_masking(name, encoder, L, K):
         assert out.object_attention is None
 
 
+@pytest.mark.parametrize("text_encoder", TEXT_ENCODERS)
 @pytest.mark.parametrize("name", ATTENTION_MODELS)
-def test_attention_weights_normalised_and_zero_on_padding(name):
+def test_attention_weights_normalised_and_zero_on_padding(name, text_encoder):
     rgb, tokens, objects, subgoals = make_batch(b=6, L=20, K=6, seed=1)
     with torch.no_grad():
-        out = model(name)(rgb, tokens, objects, subgoals)
+        out = model(name, text_encoder=text_encoder)(rgb, tokens, objects, subgoals)
     w = out.text_attention
     assert torch.allclose(w.sum(1), torch.ones(6), atol=1e-5)
     assert torch.all(w[tokens == 0] == 0) and (w[tokens != 0] > 0).all()
@@ -149,10 +154,11 @@ def test_additive_head_generalises_to_unseen_pair():
     assert err < 0.1 * scale, f"held-out error {err:.3f}"
 
 
+@pytest.mark.parametrize("text_encoder", TEXT_ENCODERS)
 @pytest.mark.parametrize("name", MODEL_NAMES)
-def test_gradients_reach_every_parameter(name):
+def test_gradients_reach_every_parameter(name, text_encoder):
     rgb, tokens, objects, subgoals = make_batch(b=6, L=12, K=6, seed=3)
-    m = model(name)
+    m = model(name, text_encoder=text_encoder)
     q = m(rgb, tokens, objects, subgoals).q
     valid = interaction_mask(objects, N)
     w = torch.randn(q.shape, generator=torch.Generator().manual_seed(0))
@@ -161,11 +167,14 @@ def test_gradients_reach_every_parameter(name):
         assert p.grad is not None and p.grad.abs().sum() > 0, pname
 
 
+@pytest.mark.parametrize("text_encoder", TEXT_ENCODERS)
 @pytest.mark.parametrize("encoder", ENCODERS)
 @pytest.mark.parametrize("name", MODEL_NAMES)
-def test_batch_consistency(name, encoder):
+def test_batch_consistency(name, encoder, text_encoder):
+    """A row's outputs do not depend on the other rows (nor, so, on how far its
+    instruction is padded to the batch's longest)."""
     rgb, tokens, objects, subgoals = make_batch(b=5, L=14, K=4, seed=4)
-    m = model(name, encoder).eval()
+    m = model(name, encoder, text_encoder=text_encoder).eval()
     with torch.no_grad():
         full = m(rgb, tokens, objects, subgoals)
         for i in range(5):
@@ -173,3 +182,21 @@ def test_batch_consistency(name, encoder):
             for a, b in zip(full, one):
                 if a is not None:
                     assert torch.allclose(a[i : i + 1], b, atol=1e-5, rtol=0)
+
+
+@pytest.mark.parametrize("bidirectional", [False, True])
+def test_instruction_encoder_context_and_padding(bidirectional):
+    """States at real tokens ignore padding; with the backward GRU, a token's state also
+    depends on the words after it (the forward GRU's cannot)."""
+    torch.manual_seed(0)
+    enc = InstructionEncoder(V, 16, bidirectional=bidirectional)
+    a = torch.tensor([[5, 6, 7, 0, 0, 0]])
+    with torch.no_grad():
+        ha, valid, fa = enc(a)
+        hb, _, fb = enc(a[:, :4])  # less padding
+        hc, _, fc = enc(torch.tensor([[5, 6, 8, 0]]))  # another last word
+    assert ha.shape == (1, 3, 16) and valid.all()
+    assert torch.allclose(ha, hb) and torch.allclose(fa, fb)
+    first_changed = (ha[0, 0] - hc[0, 0]).abs().max() > 1e-4
+    assert bool(first_changed) == bidirectional
+    assert (fa - fc).abs().max() > 1e-4
