@@ -77,3 +77,20 @@ def test_evaluate_selects_columns_by_task_tag_and_refuses_unknown_tags():
     bad = subprocess.run([sys.executable, "scripts/evaluate.py", "--policy", "random", "--tags", "pickup,bogus"],
                          cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert bad.returncode != 0 and "--tags takes tags from" in bad.stderr
+
+
+def test_probe_language_fits_the_training_descriptions_and_scores_held_out_ones():
+    out = run("scripts/probe_language.py", "--seeds", "1", "--steps", "200", "--word-dropout", "0",
+              "--per-description")
+    rows = [line.split() for line in out.splitlines() if line.split()[:1] in (["gru"], ["bigru"])]
+    assert [r[0] for r in rows] == ["gru", "bigru"]
+    for r in rows:
+        train, held = float(r[2]), float(r[3])
+        assert train >= 0.95, out  # 40 descriptions, 10 objects: the text pathway can fit them
+        assert 0.0 <= held <= 1.0
+    per = [line for line in out.splitlines() if line.startswith("    ")]
+    assert len(per) == 20 and all(float(p.split()[0]) in (0.0, 1.0) for p in per)
+    for bad, says in ((["--text-encoder", "lstm"], "valid: gru, bigru"), (["--word-dropout", "1"], "[0, 1)")):
+        res = subprocess.run([sys.executable, "scripts/probe_language.py", *bad], cwd=ROOT, capture_output=True,
+                             text=True, timeout=60)
+        assert res.returncode == 2 and says in res.stderr, res.stderr

@@ -1,0 +1,126 @@
+"""How well can the agent's text pathway tell, from an instruction alone, which object to pick up?
+
+    python scripts/probe_language.py                                   # gru and bigru, word dropout 0 and 0.2
+    python scripts/probe_language.py --text-encoder gru --word-dropout 0 --seeds 20 --per-description
+
+A seconds-to-minutes stand-in for a 60-minute RL run, for choosing the text encoder and word
+dropout. It builds model "ours" (agent.models) and trains only the part of it that decides
+*which* object a pickup instruction is about -- token embeddings, GRU, the N_sg = 0 subgoal
+attention (Eq. 1-2) and the object term of the additive head, f_int^o(o | t_sg) (Eq. 7) -- by
+cross-entropy on the target object of the 40 training descriptions of the 10 pickup tasks, then
+reports accuracy on the 10 held-out (unseen_desc) descriptions. Supervised labels are a
+stronger signal than reward, so this is an upper bound of sorts on what the RL agent's
+pickup/unseen-desc success can reach with that text pathway (the agent also has to find the
+object); the RL agent of the README's 60-minute run (gru, no dropout) got 0.55, this probe
+~0.56 for the same pathway.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from torch.nn import functional as F  # noqa: E402
+
+from agent.models import TEXT_ENCODERS, ModelConfig, build_model  # noqa: E402
+from agent.obs import ObsEncoder, word_dropout  # noqa: E402
+from kitchen_mj import language, world  # noqa: E402
+
+
+def pickup_data(encoder: ObsEncoder):
+    """(tokens, target ids, texts) of the pickup tasks' train and unseen_desc descriptions."""
+    out = {"train": ([], [], []), "unseen_desc": ([], [], [])}
+    for task, descs in language.load_instructions().items():
+        if not task.startswith("pickup "):
+            continue
+        oid = world.OBJECT_IDS[task.split()[1]]
+        for d in descs:
+            tok, ys, texts = out[d.split]
+            tok.append(encoder.encode_text(d.text))
+            ys.append(oid)
+            texts.append(d.text)
+    return {k: (torch.as_tensor(np.stack(t)), torch.as_tensor(y), x) for k, (t, y, x) in out.items()}
+
+
+def object_logits(model, tokens: torch.Tensor) -> torch.Tensor:
+    """f_int^o(o | t_sg) for every object, with t_sg from the first subgoal's attention."""
+    text = model.text(tokens)
+    n_sg = torch.zeros(tokens.shape[0], dtype=torch.long)
+    t_sg, _ = model.subgoal_attention(model.subgoal_embedding(n_sg), text.states, text.valid)
+    return model.f_int_o(t_sg) @ model.object_embedding.weight[1:].t()
+
+
+def probe(text_encoder: str, dropout: float, seed: int, data, vocab_size: int, steps: int, lr: float):
+    """Train one text pathway; returns (train accuracy, per-held-out-description hits)."""
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    cfg = ModelConfig("ours", num_objects=world.NUM_OBJECTS, vocab_size=vocab_size, encoder="small",
+                      text_encoder=text_encoder)
+    model = build_model(cfg)
+    params = [p for m in (model.text, model.subgoal_embedding, model.subgoal_attention, model.f_int_o,
+                          model.object_embedding) for p in m.parameters()]
+    opt = torch.optim.Adam(params, lr=lr)
+    x, y, _ = data["train"]
+    for _ in range(steps):
+        tok = x.numpy().copy()
+        word_dropout({"obs": {"tokens": tok}, "next_obs": {"tokens": tok.copy()}}, dropout, rng)
+        loss = F.cross_entropy(object_logits(model, torch.as_tensor(tok)), y - 1)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        train_acc = float((object_logits(model, x).argmax(1) == y - 1).float().mean())
+        xt, yt, _ = data["unseen_desc"]
+        hits = (object_logits(model, xt).argmax(1) == yt - 1).numpy().astype(float)
+    return train_acc, hits
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--text-encoder", default=",".join(TEXT_ENCODERS),
+                   help=f"comma-separated, of: {', '.join(TEXT_ENCODERS)}")
+    p.add_argument("--word-dropout", default="0,0.2", help="comma-separated rates in [0, 1)")
+    p.add_argument("--seeds", type=int, default=10, help="runs per setting (seeds 0..n-1)")
+    p.add_argument("--steps", type=int, default=600, help="full-batch Adam steps per run")
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--per-description", action="store_true", help="also print each held-out description's accuracy")
+    a = p.parse_args(argv)
+    encoders = [e.strip() for e in a.text_encoder.split(",") if e.strip()]
+    bad = [e for e in encoders if e not in TEXT_ENCODERS]
+    if bad or not encoders:
+        p.error(f"--text-encoder: unknown {bad or a.text_encoder!r}; valid: {', '.join(TEXT_ENCODERS)}")
+    try:
+        rates = [float(r) for r in a.word_dropout.split(",")]
+    except ValueError:
+        p.error(f"--word-dropout: expected comma-separated numbers in [0, 1), got {a.word_dropout!r}")
+    if any(not 0.0 <= r < 1.0 for r in rates):
+        p.error(f"--word-dropout: rates must be in [0, 1), got {a.word_dropout!r}")
+    if a.seeds < 1 or a.steps < 1:
+        p.error("--seeds and --steps must be >= 1")
+    torch.set_num_threads(1)
+    enc = ObsEncoder()
+    data = pickup_data(enc)
+    texts = data["unseen_desc"][2]
+    print(f"{'text encoder':12s} {'dropout':>7s} {'train':>6s} {'held-out':>9s} {'± s.e.':>7s}  (n = {a.seeds} seeds, "
+          f"{len(data['train'][1])} train / {len(texts)} held-out descriptions)")
+    for e in encoders:
+        for r in rates:
+            runs = [probe(e, r, s, data, len(enc.vocab), a.steps, a.lr) for s in range(a.seeds)]
+            train = np.mean([t for t, _ in runs])
+            held = np.array([h.mean() for _, h in runs])
+            se = held.std(ddof=1) / np.sqrt(len(held)) if len(held) > 1 else float("nan")
+            print(f"{e:12s} {r:7.2f} {train:6.2f} {held.mean():9.2f} {se:7.2f}", flush=True)
+            if a.per_description:
+                per = np.mean([h for _, h in runs], axis=0)
+                for t, v in zip(texts, per):
+                    print(f"    {v:4.2f}  {t}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
