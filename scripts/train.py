@@ -48,7 +48,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from agent.checkpoint import (CheckpointError, capture_rng, check_model_config, load_checkpoint,  # noqa: E402
                               load_replay, restore_rng, save_checkpoint, save_replay)
 from agent.dqn import DoubleDQN, batch_to_torch, linear_schedule, resolve_amp_bf16  # noqa: E402
-from agent.models import MODEL_NAMES, ModelConfig  # noqa: E402
+from agent.models import ENCODERS, MODEL_NAMES, TEXT_ENCODERS, ModelConfig  # noqa: E402
 from agent.obs import ObsEncoder, to_tensors, word_dropout  # noqa: E402
 from agent.replay import ReplayBuffer  # noqa: E402
 
@@ -78,6 +78,8 @@ class Args:
     """Q-network: ours | no_cross_modal | full | rnn | gated_attention"""
     encoder: str = "nature"
     """image encoder: nature (the paper's, 1.7M parameters) | small (CPU-friendly)"""
+    text_encoder: str = "gru"
+    """instruction encoder: gru (the paper's) | bigru (a second GRU reads it backwards; states summed)"""
     amp_bf16: str = "auto"
     """bfloat16 autocast of the image encoder inside updates (heads and acting stay float32): on | off | auto (on for a CPU with AMX bf16)"""
 
@@ -206,6 +208,10 @@ def parse_args(argv=None) -> tuple[Args, set[str]]:
 def check_args(args: Args) -> list[str]:
     if args.model not in MODEL_NAMES:
         raise SystemExit(f"--model must be one of {', '.join(MODEL_NAMES)}, got {args.model!r}")
+    if args.encoder not in ENCODERS:
+        raise SystemExit(f"--encoder must be one of {', '.join(ENCODERS)}, got {args.encoder!r}")
+    if args.text_encoder not in TEXT_ENCODERS:
+        raise SystemExit(f"--text-encoder must be one of {', '.join(TEXT_ENCODERS)}, got {args.text_encoder!r}")
     stages = [s.strip() for s in args.curriculum.split(",") if s.strip()]
     bad = [s for s in stages if s not in STAGES]
     if not stages or bad:
@@ -387,20 +393,22 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
     vocab = language.default_vocabulary()
     encoder = ObsEncoder(vocab, language.MAX_TOKENS)
     model_cfg = ModelConfig(name=args.model, num_objects=kitchen_mj.NUM_OBJECTS, vocab_size=len(vocab),
-                            encoder=args.encoder)
+                            encoder=args.encoder, text_encoder=args.text_encoder)
     learner = DoubleDQN(model_cfg, lr=args.learning_rate, adam_eps=args.adam_eps, max_grad_norm=args.max_grad_norm,
                         target_update_period=args.target_update_period, tau=args.tau, device=device,
                         amp_bf16=resolve_amp_bf16(args.amp_bf16, device))
     rb = ReplayBuffer(args.buffer_size, args.num_envs, max_objects=kitchen_mj.MAX_VISIBLE,
                       max_tokens=language.MAX_TOKENS, n_step=args.n_step, gamma=args.gamma,
                       num_actions=kitchen_mj.NUM_ACTIONS if args.env_mask else 0)
-    counters = {"env_steps": 0, "updates": 0, "episodes": 0, "stage": 0, "stage_steps": 0, "updates_due": 0.0}
+    counters = {"env_steps": 0, "updates": 0, "episodes": 0, "stage": 0, "stage_steps": 0, "updates_due": 0.0,
+                "physics_errors": 0}
     epsilon = args.start_e
 
     if checkpoint is not None:
+        checkpoint["model_config"].setdefault("text_encoder", "gru")  # files from before the option
         check_model_config(checkpoint, {
-            "name": model_cfg.name, "encoder": model_cfg.encoder, "num_objects": model_cfg.num_objects,
-            "vocab_size": model_cfg.vocab_size}, ckpt_path)
+            "name": model_cfg.name, "encoder": model_cfg.encoder, "text_encoder": model_cfg.text_encoder,
+            "num_objects": model_cfg.num_objects, "vocab_size": model_cfg.vocab_size}, ckpt_path)
         learner.load_state_dict(checkpoint["learner"])
         counters.update(checkpoint["counters"])
         epsilon = float(checkpoint["epsilon"])
@@ -452,6 +460,8 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
     start_steps, start_updates = counters["env_steps"], learner.updates
     obs_b = None
     last_eval_step = -1
+
+    learn_after = max(args.learning_starts, 2 * (args.n_step + 1) * args.num_envs)  # transitions before updates
 
     def stage_done() -> bool:
         return counters["stage_steps"] >= stage_budget(args, stages[counters["stage"]])
@@ -507,6 +517,8 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
             with prof.section("env"):
                 if can_overlap:
                     envs.step_async(actions)
+            if len(rb) < learn_after:  # e.g. resumed without its replay, or a stage emptied it
+                counters["updates_due"] = 0.0
             n_updates = int(counters["updates_due"])
             if n_updates < args.update_burst:
                 n_updates = 0
@@ -538,6 +550,13 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
                 logger.scalar("charts/episode_return", ep_return[i], counters["env_steps"])
                 logger.scalar("charts/episode_length", ep_length[i], counters["env_steps"])
                 logger.scalar("charts/success", float(success), counters["env_steps"])
+                if "physics_error" in info and info["_physics_error"][i]:
+                    # the env ended the episode (truncated) on a MuJoCo warning or NaN
+                    counters["physics_errors"] += 1
+                    logger.scalar("charts/physics_errors", counters["physics_errors"], counters["env_steps"])
+                    if counters["physics_errors"] <= 10:
+                        tqdm.write(f"physics error at env step {counters['env_steps']} (env {i}, episode ended): "
+                                   f"{info['physics_error'][i]}")
                 ep_return[i], ep_length[i] = 0.0, 0
             autoreset = terminated | truncated
             obs_b = next_obs_b
@@ -545,7 +564,7 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
             prev_steps = counters["env_steps"]
             counters["env_steps"] += n_real
             counters["stage_steps"] += n_real
-            if len(rb) >= max(args.learning_starts, 2 * (args.n_step + 1) * args.num_envs):
+            if len(rb) >= learn_after:
                 counters["updates_due"] += n_real * args.replay_ratio
             counters["updates"] = learner.updates
             bar.update(n_real)
@@ -596,13 +615,14 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
     summary = {
         "run_name": args.run_name, "env_steps": counters["env_steps"], "updates": learner.updates,
         "episodes": counters["episodes"], "stage": counters["stage"], "interrupted": interrupted,
+        "physics_errors": counters.get("physics_errors", 0),
         "success_rate_recent": float(np.mean(recent_success)) if recent_success else float("nan"),
         "sps": (counters["env_steps"] - start_steps) / max(wall, 1e-9),
         "ups": (learner.updates - start_updates) / max(wall, 1e-9), "eval": eval_results, "wall_s": wall,
     }
     evals = " ".join(f"{k}={v:.2f}" for k, v in eval_results.items())
     print(f"{'interrupted' if interrupted else 'done'}: run={args.run_name} env_steps={summary['env_steps']} "
-          f"updates={summary['updates']} episodes={summary['episodes']} "
+          f"updates={summary['updates']} episodes={summary['episodes']} physics_errors={summary['physics_errors']} "
           f"train_success(last 100)={summary['success_rate_recent']:.2f} {evals} "
           f"sps={summary['sps']:.1f} ups={summary['ups']:.1f} wall={wall:.0f}s checkpoint={ckpt_path}")
     return summary

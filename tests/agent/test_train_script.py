@@ -67,7 +67,7 @@ def test_train_curriculum_then_resume(tmp_path):
     runs = str(tmp_path)
     first = _run(["--run-name", "tiny", "--runs-dir", runs, "--num-envs", "2", "--vector", "async",
                   "--curriculum", "pickup,place_slice", "--pickup-steps", "120", "--place-slice-steps", "60",
-                  "--save-every", "100", "--n-step", "2", *TINY])
+                  "--save-every", "100", "--n-step", "2", "--text-encoder", "bigru", *TINY])
     run = tmp_path / "tiny"
     assert (run / "checkpoint.pt").is_file() and (run / "checkpoint.pt.prev").is_file()
     assert (run / "replay.npz").is_file()
@@ -84,6 +84,14 @@ def test_train_curriculum_then_resume(tmp_path):
                 "eval/unseen_desc/success_rate", "eval/obj_obj/success_rate", "eval/task_obj/success_rate"):
         assert tag in tags, tag
     assert re.search(r"^done: run=tiny env_steps=\d+", first.stdout, re.M), first.stdout
+
+    # Resuming with another network is refused, naming the file and the field; nothing is lost.
+    wrong = subprocess.run([sys.executable, str(SCRIPT), "--run-name", "tiny", "--runs-dir", runs, "--resume",
+                            "--text-encoder", "gru"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert wrong.returncode != 0
+    assert "checkpoint.pt" in wrong.stderr and "text_encoder: file has 'bigru', expected 'gru'" in wrong.stderr, \
+        wrong.stderr[-2000:]
+    assert _counters(run / "checkpoint.pt") == c1
 
     second = _run(["--run-name", "tiny", "--runs-dir", runs, "--resume", "--place-slice-steps", "120"])
     m = re.search(r"resumed from .*: env_steps=(\d+) updates=(\d+) episodes=(\d+) stage=(\w+) stage_steps=(\d+)",
@@ -107,7 +115,8 @@ def test_train_curriculum_then_resume(tmp_path):
 def test_sigint_saves_before_exit(tmp_path):
     env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
     args = ["--run-name", "sig", "--runs-dir", str(tmp_path), "--num-envs", "1", "--vector", "sync",
-            "--curriculum", "pickup", "--pickup-steps", "1000000", "--save-replay", "false", *TINY]
+            "--curriculum", "pickup", "--pickup-steps", "1000000", "--save-replay", "false",
+            "--replay-ratio", "2", *TINY]  # whole updates are due at every step, so also when it saves
     proc = subprocess.Popen([sys.executable, str(SCRIPT), *args], cwd=ROOT, env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     metrics = tmp_path / "sig" / "metrics.csv"
@@ -128,11 +137,17 @@ def test_sigint_saves_before_exit(tmp_path):
     c = _counters(tmp_path / "sig" / "checkpoint.pt")
     assert c["env_steps"] > 0 and c["stage"] == 0
     assert not (tmp_path / "sig" / "replay.npz").exists()
+    # Resumed without its replay, the run refills the buffer before it updates again.
+    _run(["--run-name", "sig", "--runs-dir", str(tmp_path), "--resume", "--pickup-steps", str(c["env_steps"] + 80)])
+    c2 = _counters(tmp_path / "sig" / "checkpoint.pt")
+    assert c2["env_steps"] >= c["env_steps"] + 80 and c2["updates"] > c["updates"]
 
 
-@pytest.mark.parametrize("bad", [["--model", "transformer"], ["--curriculum", "slice"], ["--resume"]])
+@pytest.mark.parametrize("bad", [["--model", "transformer"], ["--curriculum", "slice"], ["--resume"],
+                                 ["--encoder", "resnet"], ["--text-encoder", "lstm"]])
 def test_bad_arguments_exit_with_a_message(bad):
     proc = subprocess.run([sys.executable, str(SCRIPT), *bad, "--runs-dir", "/nonexistent"], cwd=ROOT,
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode != 0
-    assert re.search(r"--model|--curriculum|--resume", proc.stderr), proc.stderr[-2000:]
+    assert re.search(r"--model|--curriculum|--resume|--encoder must|--text-encoder must", proc.stderr), \
+        proc.stderr[-2000:]
