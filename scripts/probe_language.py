@@ -2,6 +2,7 @@
 
     python scripts/probe_language.py                                   # gru and bigru, word dropout 0 and 0.2
     python scripts/probe_language.py --text-encoder gru --word-dropout 0 --seeds 20 --per-description
+    python scripts/probe_language.py --checkpoint runs/A/checkpoint.pt   # a trained agent's reading
 
 A seconds-to-minutes stand-in for a 60-minute RL run, for choosing the text encoder and word
 dropout. It builds model "ours" (agent.models) and trains only the part of it that decides
@@ -9,10 +10,15 @@ dropout. It builds model "ours" (agent.models) and trains only the part of it th
 attention (Eq. 1-2) and the object term of the additive head, f_int^o(o | t_sg) (Eq. 7) -- by
 cross-entropy on the target object of the 40 training descriptions of the 10 pickup tasks, then
 reports accuracy on the 10 held-out (unseen_desc) descriptions. Supervised labels are a
-stronger signal than reward, so this is an upper bound of sorts on what the RL agent's
-pickup/unseen-desc success can reach with that text pathway (the agent also has to find the
-object); the RL agent of the README's 60-minute run (gru, no dropout) got 0.55, this probe
-~0.56 for the same pathway.
+stronger signal than reward, so this bounds, roughly, what the RL agent's pickup/unseen-desc
+success can reach with that text pathway (the agent also has to find the object). With
+``--seeds 20`` (other options as default), gru: 0.58 held-out, gru + word dropout 0.2: 0.63, bigru: 0.54,
+bigru + 0.2: 0.67 (s.e. 0.03 each); the 60-minute RL runs of the README got 0.55 (gru) and 0.66
+(bigru + 0.2).
+
+``--checkpoint`` trains nothing: for a trained agent (an attention model), it prints, for every
+pickup description, the word with the most first-subgoal attention and the pickup-able object
+f_int^o scores highest -- the agent's reading of the instruction, as in the paper's Figure 3.
 """
 
 from __future__ import annotations
@@ -55,8 +61,8 @@ def object_logits(model, tokens: torch.Tensor) -> torch.Tensor:
     return model.f_int_o(t_sg) @ model.object_embedding.weight[1:].t()
 
 
-def probe(text_encoder: str, dropout: float, seed: int, data, vocab_size: int, steps: int, lr: float):
-    """Train one text pathway; returns (train accuracy, per-held-out-description hits)."""
+def fit_text_pathway(text_encoder: str, dropout: float, seed: int, data, vocab_size: int, steps: int, lr: float):
+    """Model "ours" whose text pathway was trained to name the training descriptions' objects."""
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     cfg = ModelConfig("ours", num_objects=world.NUM_OBJECTS, vocab_size=vocab_size, encoder="small",
@@ -73,11 +79,70 @@ def probe(text_encoder: str, dropout: float, seed: int, data, vocab_size: int, s
         opt.zero_grad()
         loss.backward()
         opt.step()
+    return model.eval(), cfg
+
+
+def probe(text_encoder: str, dropout: float, seed: int, data, vocab_size: int, steps: int, lr: float):
+    """Train one text pathway; returns (train accuracy, per-held-out-description hits)."""
+    model, _ = fit_text_pathway(text_encoder, dropout, seed, data, vocab_size, steps, lr)
     with torch.no_grad():
+        x, y, _ = data["train"]
         train_acc = float((object_logits(model, x).argmax(1) == y - 1).float().mean())
         xt, yt, _ = data["unseen_desc"]
         hits = (object_logits(model, xt).argmax(1) == yt - 1).numpy().astype(float)
     return train_acc, hits
+
+
+PICKUP_NAMES = {  # the words that name each pickup task's object in the descriptions
+    "apple": {"apple"}, "bread": {"bread", "loaf"}, "butterknife": {"butter", "knife"}, "knife": {"knife"},
+    "lettuce": {"lettuce"}, "plate": {"plate"}, "pot": {"pot"}, "potato": {"potato"}, "spoon": {"spoon"},
+    "tomato": {"tomato"}}
+
+
+def read_checkpoint(path: str) -> int:
+    """Print a trained attention agent's first-subgoal reading of every pickup description."""
+    from agent.checkpoint import load_checkpoint
+
+    data = load_checkpoint(path)
+    cfg = ModelConfig(**data["model_config"])
+    if cfg.name not in ("ours", "no_cross_modal"):
+        raise SystemExit(f"--checkpoint: {path} holds model {cfg.name!r}; this needs an additive attention "
+                         "model (ours or no_cross_modal), whose f_int^o scores objects from the text alone")
+    model = build_model(cfg)
+    model.load_state_dict(data["learner"]["online"])
+    model.eval()
+    enc = ObsEncoder()
+    targets = sorted(PICKUP_NAMES)
+    ids = torch.as_tensor([world.OBJECT_IDS[t] for t in targets])
+    tally = {"train": [0, 0, 0], "unseen_desc": [0, 0, 0]}  # descriptions, name attended, object right
+    print(f"{path}: model {cfg.name}, text encoder {cfg.text_encoder}, "
+          f"{data['counters'].get('env_steps', '?')} env steps")
+    for task, descs in language.load_instructions().items():
+        if not task.startswith("pickup "):
+            continue
+        target = task.split()[1]
+        for d in descs:
+            tok = torch.as_tensor(enc.tokens(d.text))
+            with torch.no_grad():
+                text = model.text(tok)
+                n_sg = torch.zeros(1, dtype=torch.long)
+                t_sg, w = model.subgoal_attention(model.subgoal_embedding(n_sg), text.states, text.valid)
+                scores = (model.f_int_o(t_sg) @ model.object_embedding.weight[1:].t())[0, ids - 1]
+            words = [w_ if enc.vocab.encode(w_, 1)[0] != language.UNK else f"{w_}(unk)"
+                     for w_ in language.tokenize(d.text)][: tok.shape[1]]
+            top = int(w[0].argmax())
+            chosen = targets[int(scores.argmax())]
+            named, right = words[top].split("(")[0] in PICKUP_NAMES[target], chosen == target
+            t = tally[d.split]
+            t[0] += 1
+            t[1] += named
+            t[2] += right
+            print(f"  {d.split:11s} {target:11s} attends {words[top]!r:14s} {float(w[0, top]):.2f}  "
+                  f"picks {chosen:11s} {'ok ' if right else 'NO '} {d.text}")
+    for split, (n, named, right) in tally.items():
+        print(f"{split}: the object's name has the most attention in {named}/{n} descriptions; "
+              f"f_int^o ranks the target first among the pickup objects in {right}/{n}")
+    return 0
 
 
 def main(argv=None) -> int:
@@ -89,7 +154,11 @@ def main(argv=None) -> int:
     p.add_argument("--steps", type=int, default=600, help="full-batch Adam steps per run")
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--per-description", action="store_true", help="also print each held-out description's accuracy")
+    p.add_argument("--checkpoint", default=None, help="instead of training: a trained agent's reading of each description")
     a = p.parse_args(argv)
+    if a.checkpoint:
+        torch.set_num_threads(1)
+        return read_checkpoint(a.checkpoint)
     encoders = [e.strip() for e in a.text_encoder.split(",") if e.strip()]
     bad = [e for e in encoders if e not in TEXT_ENCODERS]
     if bad or not encoders:

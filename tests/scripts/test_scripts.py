@@ -94,3 +94,41 @@ def test_probe_language_fits_the_training_descriptions_and_scores_held_out_ones(
         res = subprocess.run([sys.executable, "scripts/probe_language.py", *bad], cwd=ROOT, capture_output=True,
                              text=True, timeout=60)
         assert res.returncode == 2 and says in res.stderr, res.stderr
+
+
+def test_probe_language_reads_a_checkpoint(tmp_path):
+    """--checkpoint prints a trained agent's reading of all 50 pickup descriptions; a text pathway
+    fitted to the training descriptions ranks each one's object first."""
+    import dataclasses
+    import importlib.util
+
+    import torch
+
+    from agent.checkpoint import capture_rng, save_checkpoint
+    from agent.dqn import DoubleDQN
+
+    spec = importlib.util.spec_from_file_location("probe_language", ROOT / "scripts" / "probe_language.py")
+    probe = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(probe)
+    enc = probe.ObsEncoder()
+    model, cfg = probe.fit_text_pathway("bigru", 0.0, 0, probe.pickup_data(enc), len(enc.vocab), 200, 1e-3)
+
+    def write(path, cfg, state):
+        learner = DoubleDQN(cfg)
+        learner.online.load_state_dict(state)
+        save_checkpoint(path, {"learner": learner.state_dict(), "counters": {"env_steps": 7}, "epsilon": 0.0,
+                               "rng": capture_rng(np.random.default_rng(0)), "config": {},
+                               "model_config": dataclasses.asdict(cfg)})
+
+    write(tmp_path / "fit.pt", cfg, model.state_dict())
+    out = run("scripts/probe_language.py", "--checkpoint", str(tmp_path / "fit.pt"))
+    lines = [line for line in out.splitlines() if line.startswith("  ")]
+    assert len(lines) == 50 and sum(" unseen_desc " in line for line in lines) == 10
+    assert "text encoder bigru, 7 env steps" in out
+    assert "ranks the target first among the pickup objects in 40/40" in out, out
+    rnn = dataclasses.replace(cfg, name="rnn")
+    torch.manual_seed(0)
+    write(tmp_path / "rnn.pt", rnn, DoubleDQN(rnn).online.state_dict())
+    res = subprocess.run([sys.executable, "scripts/probe_language.py", "--checkpoint", str(tmp_path / "rnn.pt")],
+                         cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert res.returncode != 0 and "holds model 'rnn'" in res.stderr, res.stderr
