@@ -6,7 +6,9 @@ Both adapters (the gymnasium env and the dm_control-style suite) are thin shells
 
 from __future__ import annotations
 
+import copy
 import dataclasses
+import json
 
 import numpy as np
 
@@ -61,8 +63,12 @@ class KitchenCore:
         self.steps = 0
         self.best = 0  # the most subgoals reached this episode (rewards are paid once each)
         self.done = True
+        self._start: dict = {}  # what reset() was given, to replay the episode (episode_record)
+        self.actions: list[int] = []
 
     def reset(self, rng: np.random.Generator, task: str | None = None, instruction: str | None = None) -> dict:
+        self._start = {"rng_state": copy.deepcopy(rng.bit_generator.state), "task": task, "instruction": instruction}
+        self.actions = []
         if task is not None:
             t = tasks_mod.get_task(task)
         else:
@@ -86,6 +92,7 @@ class KitchenCore:
         if self.done:
             raise RuntimeError("the episode is over: call reset() first")
         res = self.sim.step(a)
+        self.actions.append(a)
         self.steps += 1
         progress = self.task.progress(self.sim)
         reward = self.rewards.step
@@ -125,7 +132,32 @@ class KitchenCore:
             info.update(action=describe_action(a), action_ok=res.ok, reason=res.reason)
             if res.physics_error:
                 info["physics_error"] = res.physics_error
+                info["episode_record"] = json.dumps(self.episode_record())
         return info
+
+    def episode_record(self) -> dict:
+        """What reproduces this episode so far, step for step (the sim is deterministic): the
+        reset's RNG state and arguments, the split, and the actions taken. JSON-serialisable;
+        ``replay`` runs it again. The env puts it, as a JSON string, in the info of a step that
+        ended in a physics error."""
+        if not self._start:
+            raise RuntimeError("no episode yet: call reset() first")
+        return {"split": self.split, "tasks": [t.name for t in self.choices], "max_steps": self.max_steps,
+                **self._start, "actions": list(self.actions)}
+
+    @classmethod
+    def replay(cls, record: dict | str, **kwargs) -> tuple["KitchenCore", list[tuple]]:
+        """A new core that re-ran ``record`` (from ``episode_record``, or its JSON): returns it
+        and each step's (obs, reward, terminated, truncated, info)."""
+        rec = json.loads(record) if isinstance(record, str) else record
+        missing = [k for k in ("split", "tasks", "rng_state", "actions") if k not in rec]
+        if missing:
+            raise ValueError(f"not an episode record: missing {', '.join(missing)}")
+        core = cls(split=rec["split"], tasks=rec["tasks"], max_steps=rec.get("max_steps", 100), **kwargs)
+        rng = np.random.default_rng()
+        rng.bit_generator.state = rec["rng_state"]
+        core.reset(rng, task=rec.get("task"), instruction=rec.get("instruction"))
+        return core, [core.step(a) for a in rec["actions"]]
 
     def close(self):
         self.sim.close()

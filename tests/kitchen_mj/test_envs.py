@@ -423,3 +423,49 @@ def test_core_rejects_bad_max_steps():
     for bad in (0, -1, 2.5, True, "10"):
         with pytest.raises(ValueError):
             KitchenCore(max_steps=bad)
+
+
+# ------------------------------------------------------------------ episode records
+
+def test_episode_record_replays_bit_for_bit(env, make_core, make_expert):
+    """The record that comes with a physics error (reset RNG state, arguments, actions) re-runs the
+    episode exactly: the same observations, rewards and infos; for an expert place episode, the
+    same final physics state."""
+    import json
+
+    obs, info = env.reset(seed=5)
+    rng = np.random.default_rng(3)
+    live = []
+    for _ in range(30):
+        step = env.step(int(rng.choice(np.flatnonzero(info["action_mask"]))))
+        live.append(step)
+        info = step[4]
+        if step[2] or step[3]:
+            break
+    record = json.loads(json.dumps(env.unwrapped.core.episode_record()))  # it survives JSON
+    assert len(record["actions"]) == len(live) and record["task"] is None
+    core, replayed = KitchenCore.replay(json.dumps(record))
+    try:
+        assert len(replayed) == len(live)
+        for (oa, ra, ta, tra, ia), (ob, rb, tb, trb, ib) in zip(live, replayed):
+            assert_obs_equal(oa, ob)
+            assert ra == rb and ta == tb and tra == trb
+            assert_info_equal(ia, ib)
+    finally:
+        core.close()
+
+    placer = make_core("train")
+    placer.reset(np.random.default_rng(8), task="place apple in pot")
+    expert = make_expert(placer)
+    expert.reset()
+    while not placer.done:
+        placer.step(expert.act())
+    assert placer.best == 2
+    core, replayed = KitchenCore.replay(placer.episode_record())
+    try:
+        assert replayed[-1][2] and core.best == 2
+        assert core.sim.data.qpos.tobytes() == placer.sim.data.qpos.tobytes()
+    finally:
+        core.close()
+    with pytest.raises(ValueError, match="missing rng_state, actions"):
+        KitchenCore.replay({"split": "train", "tasks": []})
