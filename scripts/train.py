@@ -27,6 +27,7 @@ import csv
 import dataclasses
 import functools
 import inspect
+import json
 import multiprocessing
 import random
 import signal
@@ -78,8 +79,8 @@ class Args:
     """Q-network: ours | no_cross_modal | full | rnn | gated_attention"""
     encoder: str = "nature"
     """image encoder: nature (the paper's, 1.7M parameters) | small (CPU-friendly)"""
-    text_encoder: str = "gru"
-    """instruction encoder: gru (the paper's) | bigru (a second GRU reads it backwards; states summed)"""
+    text_encoder: str = "bigru"
+    """instruction encoder: bigru (a second GRU reads it backwards; states summed; held-out descriptions generalise better, see the README) | gru (the paper's)"""
     amp_bf16: str = "auto"
     """bfloat16 autocast of the image encoder inside updates (heads and acting stay float32): on | off | auto (on for a CPU with AMX bf16)"""
 
@@ -134,8 +135,8 @@ class Args:
     """act (greedy and random) and take the Double-DQN target's argmax only over actions the env's info["action_mask"] allows (stored in the replay, 27 B per transition)"""
     explore_mask: str = "objects"
     """random actions drawn from: objects (navigation + interactions on the objects in view) | env (the env's info["action_mask"]: what can succeed now)"""
-    word_dropout: float = 0.0
-    """probability of replacing each word of a sampled instruction with <unk> in updates (trains the <unk> embedding that held-out words map to)"""
+    word_dropout: float = 0.2
+    """probability of replacing each word of a sampled instruction with <unk> in updates (trains the <unk> embedding that held-out words map to, and keeps one word from carrying an instruction)"""
     reset_replay_each_stage: bool = False
     """empty the replay buffer when a new stage starts (default: keep the earlier stage's data)"""
 
@@ -556,7 +557,12 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
                     logger.scalar("charts/physics_errors", counters["physics_errors"], counters["env_steps"])
                     if counters["physics_errors"] <= 10:
                         tqdm.write(f"physics error at env step {counters['env_steps']} (env {i}, episode ended): "
-                                   f"{info['physics_error'][i]}")
+                                   f"{info['physics_error'][i]}; replay: scripts/replay_episode.py "
+                                   f"{run_dir / 'physics_errors.jsonl'}")
+                    if "episode_record" in info and info["_episode_record"][i]:
+                        with open(run_dir / "physics_errors.jsonl", "a") as f:
+                            f.write(json.dumps({"env_steps": counters["env_steps"], "error": info["physics_error"][i],
+                                                "record": json.loads(info["episode_record"][i])}) + "\n")
                 ep_return[i], ep_length[i] = 0.0, 0
             autoreset = terminated | truncated
             obs_b = next_obs_b

@@ -132,3 +132,36 @@ def test_probe_language_reads_a_checkpoint(tmp_path):
     res = subprocess.run([sys.executable, "scripts/probe_language.py", "--checkpoint", str(tmp_path / "rnn.pt")],
                          cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert res.returncode != 0 and "holds model 'rnn'" in res.stderr, res.stderr
+
+
+def test_replay_episode_reruns_records_and_flags_a_missing_error(tmp_path):
+    import json
+
+    from kitchen_mj.core import KitchenCore
+
+    core = KitchenCore(split="train", tasks="place_slice")
+    try:
+        core.reset(np.random.default_rng(4))
+        rng = np.random.default_rng(0)
+        for _ in range(12):
+            core.step(int(rng.choice(np.flatnonzero(core.info()["action_mask"]))))
+            if core.done:
+                break
+        record = core.episode_record()
+        task = core.task.name
+    finally:
+        core.close()
+    path = tmp_path / "physics_errors.jsonl"
+    path.write_text(json.dumps({"env_steps": 10, "error": "", "record": record}) + "\n"
+                    + json.dumps({"env_steps": 20, "error": "pot left the room", "record": record}) + "\n")
+    out = run("scripts/replay_episode.py", str(path), "--index", "0", "--verbose")
+    assert f"{task!r}" in out and f"{len(record['actions'])} steps" in out
+    assert len([line for line in out.splitlines() if line.startswith("  step")]) == len(record["actions"])
+    assert "replayed error: ''" in out and "DIFFERS" not in out
+    res = subprocess.run([sys.executable, "scripts/replay_episode.py", str(path)], cwd=ROOT, capture_output=True,
+                         text=True, timeout=120)
+    assert res.returncode == 1 and res.stdout.count("DIFFERS") == 1, res.stdout + res.stderr
+    (tmp_path / "bad.jsonl").write_text('{"error": "x"}\n')
+    res = subprocess.run([sys.executable, "scripts/replay_episode.py", str(tmp_path / "bad.jsonl")], cwd=ROOT,
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode != 0 and 'bad.jsonl:1 has no "record"' in res.stderr, res.stderr

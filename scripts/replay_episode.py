@@ -1,0 +1,79 @@
+"""Re-run a recorded episode, step for step, e.g. one that a physics error cut short in training.
+
+    MUJOCO_GL=egl python scripts/replay_episode.py runs/<run>/physics_errors.jsonl            # every record
+    MUJOCO_GL=egl python scripts/replay_episode.py runs/<run>/physics_errors.jsonl --index 0 --verbose
+
+scripts/train.py appends a line to runs/<run>/physics_errors.jsonl whenever an episode ends in a
+physics error: ``{"env_steps", "error", "record"}``, where the record (``KitchenCore.episode_record``)
+holds the reset's RNG state and arguments and the actions taken. The sim is deterministic, so the
+replay takes the same steps; this prints, per record, the task, the instruction, the last actions
+and whether the error came back. Exit status 1 if a record's error does not recur.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from kitchen_mj.core import KitchenCore  # noqa: E402
+
+
+def read_records(path: Path) -> list[dict]:
+    try:
+        lines = path.read_text().splitlines()
+    except OSError as err:
+        raise SystemExit(f"error: cannot read {path}: {err.strerror}") from None
+    rows = []
+    for n, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError as err:
+            raise SystemExit(f"error: {path}:{n} is not JSON ({err.msg})") from None
+        if not isinstance(row, dict) or "record" not in row:
+            raise SystemExit(f"error: {path}:{n} has no \"record\" (expected lines of physics_errors.jsonl)")
+        rows.append(row)
+    return rows
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("path", type=Path, help="a physics_errors.jsonl of a training run")
+    p.add_argument("--index", type=int, default=None, help="replay only this record (0-based)")
+    p.add_argument("--verbose", action="store_true", help="print every step")
+    a = p.parse_args(argv)
+    rows = read_records(a.path)
+    if a.index is not None:
+        if not 0 <= a.index < len(rows):
+            p.error(f"--index {a.index}: {a.path} holds {len(rows)} records (valid: 0..{len(rows) - 1})")
+        rows = [rows[a.index]]
+    missed = 0
+    for row in rows:
+        try:
+            core, steps = KitchenCore.replay(row["record"])
+        except ValueError as err:
+            raise SystemExit(f"error: {a.path}: {err}") from None
+        try:
+            infos = [s[4] for s in steps]
+            print(f"record from env step {row.get('env_steps', '?')}: {core.task.name!r}, {core.instruction!r}, "
+                  f"{len(steps)} steps; recorded error: {row.get('error', '')!r}")
+            shown = infos if a.verbose else infos[-5:]
+            for k, info in enumerate(shown, len(infos) - len(shown) + 1):
+                print(f"  step {k:3d}: {info['action']:<40s} {'ok' if info['action_ok'] else info['reason']}")
+            got = infos[-1].get("physics_error", "") if infos else ""
+            print(f"  replayed error: {got!r}" + ("" if got == row.get("error", "") else "  (DIFFERS)"))
+            missed += got != row.get("error", "")
+        finally:
+            core.close()
+    return 1 if missed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
