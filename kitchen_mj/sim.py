@@ -619,6 +619,7 @@ class KitchenSim:
         if hit is None:  # cannot happen for a pixel of o, but stay safe: aim at the camera's foot
             hit = d.cam_xpos[self.cam_id].copy()
         sites = self.counter_regions if o == world.OBJECT_IDS["counter"] else [self.regions[o]]
+        radius = self.footprint[self.obj_body[self.held]] if self.held else 0.0
         best = None
         for s in sites:  # clamp onto each top, in the site's own frame (a site may be rotated)
             c, half = d.site_xpos[s], self.model.site_size[s]
@@ -628,10 +629,39 @@ class KitchenSim:
             local[:2] = np.clip(local[:2], -half[:2] + margin, half[:2] - margin)
             local[2] = -half[2] + 0.005
             spot = c + R @ local
+            if radius > 0 and not self._spots_clear(spot[None], radius)[0]:
+                spot = self._nearest_clear_spot(c, R, half, margin, hit, radius, spot)
             gap = float(np.linalg.norm(spot[:2] - hit[:2]))
             if best is None or gap < best[0]:
                 best = (gap, spot)
         return best[1]
+
+    def _spots_clear(self, pts: np.ndarray, radius: float) -> np.ndarray:
+        """(P,) bool: a disc of ``radius`` around each spot of a top (P, 3) clears the walls and
+        every fixture that stands on the top (a coffee machine on a counter, the lamp on the
+        table). Letting a pot go half inside the coffee machine launched it out of the room."""
+        z = pts[:, 2]
+        rises = (self._box_hi[None, :, 2] > z[:, None] + 0.01) & (self._box_lo[None, :, 2] < z[:, None] + 0.3)
+        cx = np.clip(pts[:, None, 0], self._box_lo[None, :, 0], self._box_hi[None, :, 0])
+        cy = np.clip(pts[:, None, 1], self._box_lo[None, :, 1], self._box_hi[None, :, 1])
+        hits = rises & ((cx - pts[:, None, 0]) ** 2 + (cy - pts[:, None, 1]) ** 2 < radius ** 2)
+        inside = ((pts[:, 0] >= radius) & (pts[:, 0] <= ROOM[0] - radius)
+                  & (pts[:, 1] >= radius) & (pts[:, 1] <= ROOM[1] - radius))
+        return inside & ~hits.any(axis=1)
+
+    def _nearest_clear_spot(self, c, R, half, margin, hit, radius, fallback) -> np.ndarray:
+        """The spot of a top (site centre c, rotation R, half sizes) nearest to ``hit`` whose disc
+        is clear (``_spots_clear``), on a 2 cm grid; ``fallback`` if there is none."""
+        axes = [np.arange(-h + mg, h - mg + 1e-9, 0.02) if h - mg > 0 else np.zeros(1)
+                for h, mg in zip(half[:2], margin)]
+        gx, gy = np.meshgrid(*axes, indexing="ij")
+        local = np.stack([gx.ravel(), gy.ravel(), np.full(gx.size, -half[2] + 0.005)], axis=1)
+        pts = c + local @ R.T
+        clear = self._spots_clear(pts, radius)
+        if not clear.any():
+            return fallback
+        pts = pts[clear]
+        return pts[np.argmin(np.hypot(pts[:, 0] - hit[0], pts[:, 1] - hit[1]))]
 
     def _drop_height(self, target: np.ndarray, body: int) -> float:
         """The height to let `body` go from at `target`: on top of whatever already lies there,

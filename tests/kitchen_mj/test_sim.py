@@ -105,6 +105,23 @@ def test_placed_object_rests_inside_its_receptacle(sim, receptacle):
     assert np.abs(sim.data.qvel).max() < 0.05
 
 
+@pytest.mark.parametrize("what,pose", [("pot", Pose(6, 7, 2, 1)), ("pot", Pose(6, 12, 2, 1)),
+                                       ("pan", Pose(3, 4, 1, 1)), ("pan", Pose(4, 12, 2, 1))])
+def test_placing_beside_a_fixture_on_the_counter_keeps_clear_of_it(sim, what, pose):
+    """From these poses the spot the camera points at lies against the coffee machine or the
+    microwave; a pot or pan let go there started half inside the fixture and physics launched
+    it out of the room. The spot now moves along the top until the object's disc is clear."""
+    sim.reset(np.random.default_rng(0))
+    go_where_visible(sim, ID[what])
+    do(sim, "pickup", what)
+    sim.set_pose(pose)
+    r = do(sim, "place", "counter")  # asserts ok and no physics error
+    assert r.event == ("place", ID[what], ID["counter"]) and sim.is_in(ID[what], ID["counter"])
+    body = sim.obj_body[ID[what]]
+    assert sim._spots_clear(sim.data.xpos[body][None], sim.footprint[body] * 0.9)[0]
+    assert np.abs(sim.data.qvel).max() < 0.05
+
+
 def test_long_object_leans_into_a_pot(sim):
     sim.reset(np.random.default_rng(2))
     go_where_visible(sim, ID["knife"])
