@@ -165,3 +165,11 @@ def test_replay_episode_reruns_records_and_flags_a_missing_error(tmp_path):
     res = subprocess.run([sys.executable, "scripts/replay_episode.py", str(tmp_path / "bad.jsonl")], cwd=ROOT,
                          capture_output=True, text=True, timeout=60)
     assert res.returncode != 0 and 'bad.jsonl:1 has no "record"' in res.stderr, res.stderr
+
+
+def test_check_placements_counts_no_physics_errors_and_refuses_bad_names():
+    out = run("scripts/check_placements.py", "--object", "pot", "--onto", "counter,table", "--every", "25")
+    assert "pot onto counter: 0 of " in out and "pot onto table: 0 of " in out, out
+    res = subprocess.run([sys.executable, "scripts/check_placements.py", "--object", "sink"], cwd=ROOT,
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and "cannot be picked up; valid:" in res.stderr, res.stderr
