@@ -6,7 +6,6 @@ Both adapters (the gymnasium env and the dm_control-style suite) are thin shells
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import json
 
@@ -67,7 +66,7 @@ class KitchenCore:
         self.actions: list[int] = []
 
     def reset(self, rng: np.random.Generator, task: str | None = None, instruction: str | None = None) -> dict:
-        self._start = {"rng_state": copy.deepcopy(rng.bit_generator.state), "task": task, "instruction": instruction}
+        self._start = {"rng_state": rng.bit_generator.state, "task": task, "instruction": instruction}
         self.actions = []
         if task is not None:
             t = tasks_mod.get_task(task)

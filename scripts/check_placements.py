@@ -24,6 +24,16 @@ from kitchen_mj import world  # noqa: E402
 from kitchen_mj.sim import PITCH_RANGE, KitchenSim, Pose  # noqa: E402
 
 
+def poses_seeing(sim: KitchenSim, poses: list[Pose], oid: int) -> list[Pose]:
+    """The poses from which object ``oid`` is visible and within reach."""
+    out = []
+    for q in poses:
+        sim.set_pose(q)
+        if oid in sim.visible_in_reach():
+            out.append(q)
+    return out
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--object", default="pot", help="a movable object's name")
@@ -45,12 +55,12 @@ def main(argv=None) -> int:
         poses = [Pose(int(i), int(j), h, t) for i, j in sim.free_cells() for h in range(4)
                  for t in range(PITCH_RANGE[0], PITCH_RANGE[1] + 1)]
         oid = world.OBJECT_IDS[a.object]
-        start = next(q for q in poses if (sim.set_pose(q) or True) and oid in sim.visible_in_reach())
+        start = poses_seeing(sim, poses, oid)[0]
         failed = 0
         for name in onto:
             rid = world.OBJECT_IDS[name]
             sim.reset(np.random.default_rng(0))
-            seeing = [q for q in poses if (sim.set_pose(q) or True) and rid in sim.visible_in_reach()][::a.every]
+            seeing = poses_seeing(sim, poses, rid)[::a.every]
             errors: list[tuple[Pose, str]] = []
             for q in seeing:
                 sim.reset(np.random.default_rng(0))

@@ -53,12 +53,14 @@ def pickup_data(encoder: ObsEncoder):
     return {k: (torch.as_tensor(np.stack(t)), torch.as_tensor(y), x) for k, (t, y, x) in out.items()}
 
 
-def object_logits(model, tokens: torch.Tensor) -> torch.Tensor:
-    """f_int^o(o | t_sg) for every object, with t_sg from the first subgoal's attention."""
+def object_logits(model, tokens: torch.Tensor, with_attention: bool = False):
+    """f_int^o(o | t_sg) for every object, with t_sg from the first subgoal's attention (and that
+    attention, with ``with_attention``)."""
     text = model.text(tokens)
     n_sg = torch.zeros(tokens.shape[0], dtype=torch.long)
-    t_sg, _ = model.subgoal_attention(model.subgoal_embedding(n_sg), text.states, text.valid)
-    return model.f_int_o(t_sg) @ model.object_embedding.weight[1:].t()
+    t_sg, w = model.subgoal_attention(model.subgoal_embedding(n_sg), text.states, text.valid)
+    logits = model.f_int_o(t_sg) @ model.object_embedding.weight[1:].t()
+    return (logits, w) if with_attention else logits
 
 
 def fit_text_pathway(text_encoder: str, dropout: float, seed: int, data, vocab_size: int, steps: int, lr: float):
@@ -101,22 +103,19 @@ PICKUP_NAMES = {  # the words that name each pickup task's object in the descrip
 
 def read_checkpoint(path: str) -> int:
     """Print a trained attention agent's first-subgoal reading of every pickup description."""
-    from agent.checkpoint import load_checkpoint
+    from agent.policy import GreedyPolicy
 
-    data = load_checkpoint(path)
-    cfg = ModelConfig(**data["model_config"])
+    policy = GreedyPolicy.from_checkpoint(path)
+    model, cfg = policy.model, policy.config
     if cfg.name not in ("ours", "no_cross_modal"):
         raise SystemExit(f"--checkpoint: {path} holds model {cfg.name!r}; this needs an additive attention "
                          "model (ours or no_cross_modal), whose f_int^o scores objects from the text alone")
-    model = build_model(cfg)
-    model.load_state_dict(data["learner"]["online"])
-    model.eval()
-    enc = ObsEncoder()
+    enc = policy.encoder
     targets = sorted(PICKUP_NAMES)
     ids = torch.as_tensor([world.OBJECT_IDS[t] for t in targets])
     tally = {"train": [0, 0, 0], "unseen_desc": [0, 0, 0]}  # descriptions, name attended, object right
     print(f"{path}: model {cfg.name}, text encoder {cfg.text_encoder}, "
-          f"{data['counters'].get('env_steps', '?')} env steps")
+          f"{policy.meta['counters'].get('env_steps', '?')} env steps")
     for task, descs in language.load_instructions().items():
         if not task.startswith("pickup "):
             continue
@@ -124,10 +123,8 @@ def read_checkpoint(path: str) -> int:
         for d in descs:
             tok = torch.as_tensor(enc.tokens(d.text))
             with torch.no_grad():
-                text = model.text(tok)
-                n_sg = torch.zeros(1, dtype=torch.long)
-                t_sg, w = model.subgoal_attention(model.subgoal_embedding(n_sg), text.states, text.valid)
-                scores = (model.f_int_o(t_sg) @ model.object_embedding.weight[1:].t())[0, ids - 1]
+                logits, w = object_logits(model, tok, with_attention=True)
+            scores = logits[0, ids - 1]
             words = [w_ if enc.vocab.encode(w_, 1)[0] != language.UNK else f"{w_}(unk)"
                      for w_ in language.tokenize(d.text)][: tok.shape[1]]
             top = int(w[0].argmax())

@@ -621,7 +621,7 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
     summary = {
         "run_name": args.run_name, "env_steps": counters["env_steps"], "updates": learner.updates,
         "episodes": counters["episodes"], "stage": counters["stage"], "interrupted": interrupted,
-        "physics_errors": counters.get("physics_errors", 0),
+        "physics_errors": counters["physics_errors"],
         "success_rate_recent": float(np.mean(recent_success)) if recent_success else float("nan"),
         "sps": (counters["env_steps"] - start_steps) / max(wall, 1e-9),
         "ups": (learner.updates - start_updates) / max(wall, 1e-9), "eval": eval_results, "wall_s": wall,
