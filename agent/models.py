@@ -29,6 +29,9 @@ from torch import nn
 from torch.nn import functional as F
 
 from .encoders import ENCODERS, ConvEncoder, build_encoder
+from .rnn import gru_recurrence
+
+_GRU_PARAMS = ("weight_ih_l0", "weight_hh_l0", "bias_ih_l0", "bias_hh_l0")
 
 __all__ = [
     "MASKED_Q",
@@ -148,6 +151,12 @@ class InstructionEncoder(nn.Module):
     both directions' states, so H keeps size ``embed_dim`` and every state sees the whole
     instruction. The final state is then the sum of the forward state at the last token
     and the backward state at the first.
+
+    On a CPU the GRUs run through ``agent.rnn.gru_recurrence`` (both directions in one stacked
+    recurrence, a hand-written backward pass; about half the time of ``nn.GRU``'s forward and
+    backward for a batch of 32 instructions) with the ``nn.GRU`` modules' own parameters;
+    elsewhere, or with ``use_recurrence = False``, through ``nn.GRU``. Both compute the same
+    function (``tests/agent/test_rnn.py``).
     """
 
     def __init__(self, vocab_size: int, embed_dim: int, bidirectional: bool = False):
@@ -155,6 +164,7 @@ class InstructionEncoder(nn.Module):
         self.embedding = nn.Embedding(vocab_size, embed_dim, padding_idx=0)
         self.gru = nn.GRU(embed_dim, embed_dim, batch_first=True)
         self.gru_backward = nn.GRU(embed_dim, embed_dim, batch_first=True) if bidirectional else None
+        self.use_recurrence = True
 
     def forward(self, tokens: torch.Tensor) -> TextEncoding:
         """tokens (B, L) -> H (B, L', D), valid (B, L') bool, final (B, D); L' = max length."""
@@ -163,16 +173,25 @@ class InstructionEncoder(nn.Module):
         lmax = int(lengths.max())
         tokens = tokens[:, :lmax]
         e = self.embedding(tokens)
-        h, _ = self.gru(e)
         pos = torch.arange(lmax, device=tokens.device)[None, :]
         valid = pos < lengths[:, None]
-        rows = torch.arange(h.shape[0], device=h.device)
-        final = h[rows, lengths - 1]
+        rows = torch.arange(e.shape[0], device=e.device)
+        idx = None
         if self.gru_backward is not None:
             # position i of the reversed row holds token len-1-i; padding stays at the end
             rev = torch.where(valid, lengths[:, None] - 1 - pos, pos)
             idx = rev[:, :, None].expand_as(e)
-            hb, _ = self.gru_backward(torch.gather(e, 1, idx))
+        if self.use_recurrence and e.device.type == "cpu":
+            grus = [self.gru] if idx is None else [self.gru, self.gru_backward]
+            x = e[None] if idx is None else torch.stack([e, torch.gather(e, 1, idx)])
+            w = [torch.stack([getattr(g, name) for g in grus]) for name in _GRU_PARAMS]
+            hs = gru_recurrence(x, *w)
+            h, hb = hs[0], (hs[1] if idx is not None else None)
+        else:
+            h, _ = self.gru(e)
+            hb = self.gru_backward(torch.gather(e, 1, idx))[0] if idx is not None else None
+        final = h[rows, lengths - 1]
+        if hb is not None:
             hb = torch.gather(hb, 1, idx)  # the reversal is its own inverse
             final = final + hb[:, 0]
             h = h + hb

@@ -1,0 +1,115 @@
+"""Benchmark one Double-DQN update in isolation (no envs): milliseconds per update of a batch
+of 32 from a replay-sized pool of random frames, medians of repeated blocks, for the text
+encoders, the instruction recurrence (agent.rnn) on and off, and bfloat16 autocast on and off.
+
+    python scripts/bench_update.py                       # Nature CNN, 2 torch threads
+    python scripts/bench_update.py --encoder small --threads 1
+
+Each configuration builds a fresh learner with the same seed; configurations are interleaved
+over ``--rounds`` so that the machine's drift hits them alike. ``null_encoder`` rows replace
+the CNN by a constant, which leaves the cost of everything else in the update (text,
+attention, heads, loss, optimiser).
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import numpy as np
+import torch
+from torch import nn
+
+from agent.dqn import DoubleDQN, make_adam
+from agent.models import ModelConfig
+from kitchen_mj import language
+
+
+class _NullEncoder(nn.Module):
+    def __init__(self, features: int):
+        super().__init__()
+        self.bias = nn.Parameter(torch.zeros(features))
+
+    def forward(self, rgb):
+        return self.bias.expand(rgb.shape[0], -1) + 0.0
+
+
+def make_batch(rng, frames, batch: int, tokens: int, vocab: int):
+    n = len(frames)
+    idx = rng.integers(0, n, batch)
+    toks = np.zeros((batch, language.MAX_TOKENS), np.int64)
+    lengths = rng.integers(max(1, tokens - 6), tokens + 1, batch)
+    for i, length in enumerate(lengths):
+        toks[i, :length] = rng.integers(2, vocab, length)
+
+    def obs(rows):
+        return {"rgb": torch.from_numpy(frames[rows]), "tokens": torch.from_numpy(toks.copy()),
+                "objects": torch.from_numpy(rng.integers(0, 30, (batch, 12))),
+                "subgoals_done": torch.from_numpy(rng.integers(0, 2, batch))}
+
+    return {"obs": obs(idx), "next_obs": obs((idx + 1) % n), "action": torch.from_numpy(rng.integers(0, 8, batch)),
+            "ret": torch.randn(batch), "discount": torch.full((batch,), 0.97)}
+
+
+def build(opts, text_encoder: str, recurrence: bool, amp: bool, null: bool) -> DoubleDQN:
+    torch.manual_seed(0)
+    cfg = ModelConfig(opts.model, num_objects=29, vocab_size=opts.vocab, encoder=opts.encoder, text_encoder=text_encoder)
+    learner = DoubleDQN(cfg, lr=2.5e-4, amp_bf16=amp and not null)
+    for net in (learner.online, learner.target):
+        net.text.use_recurrence = recurrence
+        if null:
+            net.encoder = _NullEncoder(cfg.cnn_features)
+    if null:
+        learner.target.load_state_dict(learner.online.state_dict())
+        learner.target.requires_grad_(False)
+        learner.optimizer = make_adam(learner.online.parameters(), lr=2.5e-4)
+    return learner
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--encoder", default="nature", help="nature | small")
+    p.add_argument("--model", default="ours", help="Q-network name")
+    p.add_argument("--threads", type=int, default=2, help="torch.set_num_threads")
+    p.add_argument("--batch-size", type=int, default=32)
+    p.add_argument("--tokens", type=int, default=18, help="longest instruction of a batch (rows: 6 fewer up to this)")
+    p.add_argument("--vocab", type=int, default=145)
+    p.add_argument("--rounds", type=int, default=3, help="interleaved rounds per configuration")
+    p.add_argument("--updates", type=int, default=40, help="updates per timed block")
+    opts = p.parse_args()
+    torch.set_num_threads(opts.threads)
+    rng = np.random.default_rng(0)
+    frames = rng.integers(0, 256, (20_000, 84, 84, 3), dtype=np.uint8)
+
+    configs = [(te, rec, amp, null) for null in (False, True) for te in ("gru", "bigru")
+               for rec in (False, True) for amp in ((True, False) if not null else (False,))]
+    learners = {c: build(opts, *c) for c in configs}
+    times: dict[tuple, list[float]] = {c: [] for c in configs}
+    for learner in learners.values():  # warm-up
+        for _ in range(5):
+            learner.update(make_batch(rng, frames, opts.batch_size, opts.tokens, opts.vocab))
+    for _, c in itertools.product(range(opts.rounds), configs):
+        batches = [make_batch(rng, frames, opts.batch_size, opts.tokens, opts.vocab) for _ in range(opts.updates)]
+        t0 = time.perf_counter()
+        for b in batches:
+            learners[c].update(b)
+        times[c].append((time.perf_counter() - t0) / opts.updates * 1e3)
+
+    print(f"bench_update: model={opts.model} encoder={opts.encoder} threads={opts.threads} batch={opts.batch_size} "
+          f"tokens<={opts.tokens} rounds={opts.rounds}x{opts.updates} updates (ms per update, median of rounds)")
+    print(f"  {'text':6s} {'recurrence':10s} {'amp_bf16':8s} {'encoder':12s} {'ms':>6s}  rounds")
+    for c in configs:
+        te, rec, amp, null = c
+        print(f"  {te:6s} {'agent.rnn' if rec else 'nn.GRU':10s} {'on' if amp else 'off':8s} "
+              f"{'null' if null else opts.encoder:12s} {statistics.median(times[c]):6.1f}  "
+              + " ".join(f"{t:.1f}" for t in times[c]))
+
+
+if __name__ == "__main__":
+    main()
