@@ -91,10 +91,12 @@ class Args:
     """env-step budget of the pickup stage"""
     place_slice_steps: int = 1_000_000
     """env-step budget of the place/slice stage"""
-    num_envs: int = 2
-    """parallel envs for collection"""
+    num_envs: int = 4
+    """parallel envs for collection (4 ran ~10 % more env steps/s than 2 here with the Nature CNN; see the README)"""
     vector: str = "async"
     """async (one spawned process per env) | sync (in-process; for --num-envs 1 or debugging)"""
+    overlap: bool = True
+    """with --vector async, step the envs in their processes while the learner updates (off: step, then update)"""
     max_steps: int = 0
     """episode time limit in env steps (0: the env's default)"""
 
@@ -487,7 +489,7 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
         autoreset = np.zeros(args.num_envs, bool)
         ep_return = np.zeros(args.num_envs)
         ep_length = np.zeros(args.num_envs, np.int64)
-        can_overlap = hasattr(envs, "step_async")
+        can_overlap = args.overlap and hasattr(envs, "step_async")
 
         def run_eval() -> None:
             nonlocal last_eval_step
