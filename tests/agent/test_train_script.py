@@ -93,7 +93,9 @@ def test_train_curriculum_then_resume(tmp_path):
         wrong.stderr[-2000:]
     assert _counters(run / "checkpoint.pt") == c1
 
-    second = _run(["--run-name", "tiny", "--runs-dir", runs, "--resume", "--place-slice-steps", "120"])
+    # (the resumed part steps its async envs without overlapping them with the updates)
+    second = _run(["--run-name", "tiny", "--runs-dir", runs, "--resume", "--place-slice-steps", "120",
+                   "--overlap", "false"])
     m = re.search(r"resumed from .*: env_steps=(\d+) updates=(\d+) episodes=(\d+) stage=(\w+) stage_steps=(\d+)",
                   second.stdout)
     assert m, second.stdout
