@@ -258,6 +258,27 @@ def make_envs(args: Args, split: str, tasks) -> gym.vector.VectorEnv:
                                      autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP)
 
 
+def physics_error(info: dict, i: int) -> str:
+    """Env ``i``'s physics error in a vector env's batched ``info`` ("" when none)."""
+    if "physics_error" not in info or not info["_physics_error"][i]:
+        return ""
+    return str(info["physics_error"][i])
+
+
+def record_physics_error(path: Path, env_steps: int, info: dict, i: int) -> bool:
+    """Append env ``i``'s episode that ended on a physics error, from a vector env's batched
+    ``info``, to ``path`` as one JSON line that ``scripts/replay_episode.py`` replays:
+    ``{"env_steps", "error", "record"}``. Returns False (and writes nothing) when the info holds
+    no error or no episode record for that env."""
+    error = physics_error(info, i)
+    if not error or "episode_record" not in info or not info["_episode_record"][i]:
+        return False
+    line = json.dumps({"env_steps": int(env_steps), "error": error, "record": json.loads(info["episode_record"][i])})
+    with open(path, "a") as f:
+        f.write(line + "\n")
+    return True
+
+
 def stage_budget(args: Args, stage: str) -> int:
     return {"pickup": args.pickup_steps, "place_slice": args.place_slice_steps}[stage]
 
@@ -553,18 +574,15 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
                 logger.scalar("charts/episode_return", ep_return[i], counters["env_steps"])
                 logger.scalar("charts/episode_length", ep_length[i], counters["env_steps"])
                 logger.scalar("charts/success", float(success), counters["env_steps"])
-                if "physics_error" in info and info["_physics_error"][i]:
-                    # the env ended the episode (truncated) on a MuJoCo warning or NaN
+                error = physics_error(info, i)
+                if error:  # the env ended the episode (truncated) on a MuJoCo warning or NaN
                     counters["physics_errors"] += 1
                     logger.scalar("charts/physics_errors", counters["physics_errors"], counters["env_steps"])
+                    jsonl = run_dir / "physics_errors.jsonl"
+                    record_physics_error(jsonl, counters["env_steps"], info, i)
                     if counters["physics_errors"] <= 10:
                         tqdm.write(f"physics error at env step {counters['env_steps']} (env {i}, episode ended): "
-                                   f"{info['physics_error'][i]}; replay: scripts/replay_episode.py "
-                                   f"{run_dir / 'physics_errors.jsonl'}")
-                    if "episode_record" in info and info["_episode_record"][i]:
-                        with open(run_dir / "physics_errors.jsonl", "a") as f:
-                            f.write(json.dumps({"env_steps": counters["env_steps"], "error": info["physics_error"][i],
-                                                "record": json.loads(info["episode_record"][i])}) + "\n")
+                                   f"{error}; replay: scripts/replay_episode.py {jsonl}")
                 ep_return[i], ep_length[i] = 0.0, 0
             autoreset = terminated | truncated
             obs_b = next_obs_b

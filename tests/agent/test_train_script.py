@@ -153,3 +153,50 @@ def test_bad_arguments_exit_with_a_message(bad):
     assert proc.returncode != 0
     assert re.search(r"--model|--curriculum|--resume|--encoder must|--text-encoder must", proc.stderr), \
         proc.stderr[-2000:]
+
+
+def test_physics_error_episode_is_written_for_replay_episode(tmp_path):
+    """train.py's record of an episode cut short by a physics error, taken from a real vector
+    env's batched info, is a line that scripts/replay_episode.py reads and replays."""
+    import json
+
+    import gymnasium as gym
+
+    import kitchen_mj
+    from kitchen_mj.expert import Expert
+    from kitchen_mj.world import OBJECT_IDS
+
+    train = _load_train_module()
+    envs = gym.vector.SyncVectorEnv([lambda: gym.make(kitchen_mj.ENV_ID, split="train", task="place apple in plate")],
+                                    autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP)
+    try:
+        obs, info = envs.reset(seed=3)
+        core = envs.envs[0].unwrapped.core
+        expert = Expert(core)
+        expert.reset()
+        assert not train.physics_error(info, 0)
+        assert not train.record_physics_error(tmp_path / "none.jsonl", 0, info, 0)
+        injected = False
+        for _ in range(60):
+            if obs["subgoals_done"][0] == 1 and not injected:  # the apple is held: break the room
+                lettuce = core.sim.obj_body[OBJECT_IDS["lettuce"]]
+                core.sim.data.qvel[core.sim.vadr[lettuce]] = np.nan
+                injected = True
+            obs, reward, terminated, truncated, info = envs.step(np.array([expert.act()]))
+            if terminated[0] or truncated[0]:
+                break
+        assert injected and truncated[0] and not terminated[0]
+        error = train.physics_error(info, 0)
+        assert error
+    finally:
+        envs.close()
+
+    path = tmp_path / "physics_errors.jsonl"
+    assert train.record_physics_error(path, 1234, info, 0)
+    line = json.loads(path.read_text().splitlines()[0])
+    assert line["env_steps"] == 1234 and line["error"] == error
+    assert line["record"]["split"] == "train" and len(line["record"]["actions"]) >= 2
+    # The replay re-runs the recorded actions without the hand-made NaN, so its error differs.
+    res = subprocess.run([sys.executable, "scripts/replay_episode.py", str(path)], cwd=ROOT, capture_output=True,
+                         text=True, timeout=120)
+    assert "place apple in plate" in res.stdout and res.stdout.count("DIFFERS") == 1, res.stdout + res.stderr
