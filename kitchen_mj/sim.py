@@ -36,6 +36,12 @@ REACH = 1.5  # m from the camera to the object's nearest point
 MIN_PIXELS = 4  # an object is visible when it covers at least this many pixels
 SETTLE_STEPS = (25, 300)  # physics steps per settle chunk, and at most
 SETTLE_SPEED = 0.02  # m/s: at rest
+# Speed limits of a free body while things settle. A drop of 10 cm reaches 1.4 m/s; thin
+# objects (a spoon, a knife, a spatula) piled in a pan and hit at a few m/s sink into each other
+# within one step, and the contact forces that push them apart launched one out of the room at
+# 100 m/s (two recorded training episodes, tests/kitchen_mj/data/pile_in_pan.jsonl).
+MAX_SETTLE_SPEED = 1.5  # m/s
+MAX_SETTLE_SPIN = 30.0  # rad/s
 HOLD_OFFSET = np.array([0.0, 0.0, -0.03])  # held object's origin relative to the grip site, hand frame
 HOLD_QUAT = np.array([math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4)])  # held across the view
 
@@ -164,6 +170,7 @@ class KitchenSim:
                             and m.jnt_type[m.body_jntadr[b]] == mujoco.mjtJoint.mjJNT_FREE]
         self.qadr = {b: m.jnt_qposadr[m.body_jntadr[b]] for b in self.free_bodies}
         self.vadr = {b: m.jnt_dofadr[m.body_jntadr[b]] for b in self.free_bodies}
+        self._free_dofs = np.array([self.vadr[b] + np.arange(6) for b in self.free_bodies], dtype=int).reshape(-1, 6)
         self.body_collision = {b: np.array([g for g in range(n) if m.geom_bodyid[g] == b and m.geom_group[g] == 3])
                                for b in self.free_bodies}
         # half the length of each movable body along its own x axis (its collision boxes)
@@ -733,7 +740,9 @@ class KitchenSim:
         n = 0
         w0 = d.warning.number.copy()
         while n < limit:
-            mujoco.mj_step(m, d, nstep=steps)
+            for _ in range(steps):
+                mujoco.mj_step(m, d)
+                self._limit_speeds()
             n += steps
             if self.held:
                 self._carry()
@@ -754,6 +763,21 @@ class KitchenSim:
             self._carry()
         mujoco.mj_camlight(m, d)
         return ""
+
+    def _limit_speeds(self) -> None:
+        """Scale down the velocity of any free body moving faster than MAX_SETTLE_SPEED or spinning
+        faster than MAX_SETTLE_SPIN, so that a deep overlap is pushed apart over a few steps
+        instead of in one violent one. Bodies slower than that (every ordinary fall onto a
+        receptacle) are untouched."""
+        v = self.data.qvel[self._free_dofs]  # (bodies, 6): linear, angular
+        lin = np.linalg.norm(v[:, :3], axis=1)
+        ang = np.linalg.norm(v[:, 3:], axis=1)
+        fast = (lin > MAX_SETTLE_SPEED) | (ang > MAX_SETTLE_SPIN)
+        if not fast.any():
+            return
+        scale = np.minimum(MAX_SETTLE_SPEED / np.maximum(lin, 1e-9), MAX_SETTLE_SPIN / np.maximum(ang, 1e-9))
+        scale = np.minimum(scale, 1.0)[fast]
+        self.data.qvel[self._free_dofs[fast]] = v[fast] * scale[:, None]
 
     def close(self):
         if self._renderer is not None:

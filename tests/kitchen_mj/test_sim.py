@@ -380,3 +380,35 @@ def test_osmesa_renders_the_same_frame_as_egl():
     assert frames["egl"].std() > 10
     # both are Mesa's llvmpipe here; allow tiny rasteriser differences
     assert np.mean(frames["egl"] != frames["osmesa"]) < 0.01
+
+
+def test_recorded_piles_in_a_pan_settle_without_launching_anything():
+    """Two training episodes (pickup stage) that ended with 'butterknife left the room' and
+    'spoon left the room': thin objects dropped onto a pile in the pan sank into each other and
+    were pushed apart at ~100 m/s. With the settling speed limit, both replay without a physics
+    error and every free body stays in the room."""
+    import json
+    from pathlib import Path
+
+    from kitchen_mj.core import KitchenCore
+    from kitchen_mj.sim import ROOM
+
+    path = Path(__file__).parent / "data" / "pile_in_pan.jsonl"
+    records = [json.loads(line) for line in path.read_text().splitlines()]
+    assert [r["error"] for r in records] == ["butterknife left the room", "spoon left the room"]
+    for rec in records:
+        core, steps = KitchenCore.replay(rec["record"])
+        try:
+            assert len(steps) == len(rec["record"]["actions"])
+            errors = [s[4]["physics_error"] for s in steps if s[4].get("physics_error")]
+            assert not errors, errors
+            places = [s[4]["action"] for s in steps if s[4]["action_ok"] and s[4]["action"].startswith("place")]
+            assert len(places) >= 3, places  # the piles were built again
+            sim = core.sim
+            for b in sim.free_bodies:
+                x, y, z = sim.data.xpos[b]
+                if z > -1.0:  # bodies parked below the floor (the unsliced halves) aside
+                    assert -0.05 <= x <= ROOM[0] + 0.05 and -0.05 <= y <= ROOM[1] + 0.05 and z > -0.05, \
+                        sim.model.body(b).name
+        finally:
+            core.close()
