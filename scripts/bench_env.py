@@ -9,6 +9,12 @@ Prints, from one run (medians over --repeats windows; this machine is shared and
   env step      the gymnasium env's full step (task logic, reward, observation, info);
 each with the frame cache off (every step renders) and on (the default; a frame is reused when
 the agent's pose and the world's changes since reset repeat), and where the time goes.
+
+    MUJOCO_GL=egl python scripts/bench_env.py --vector 1,2,4
+
+instead times the vector envs that scripts/train.py collects with (random valid actions, frame
+cache on): one env in-process (SyncVectorEnv), then AsyncVectorEnv with each given number of
+spawned workers, in env steps/s summed over the workers.
 """
 
 from __future__ import annotations
@@ -98,12 +104,59 @@ def bench_env(steps: int, seed: int, cache: int) -> float:
     return steps / dt
 
 
+def bench_vector(steps: int, seed: int, num_envs: int, vector: str) -> float:
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    if "train" not in sys.modules:  # AsyncVectorEnv workers unpickle train._env_thunk
+        spec = importlib.util.spec_from_file_location("train", Path(__file__).resolve().parent / "train.py")
+        module = importlib.util.module_from_spec(spec)
+        sys.modules["train"] = module
+        spec.loader.exec_module(module)
+    train = sys.modules["train"]
+    envs = train.make_envs(train.Args(num_envs=num_envs, vector=vector), "train", "pickup")
+    rng = np.random.default_rng(seed)
+    _, info = envs.reset(seed=seed)
+
+    def actions(info):
+        return np.array([rng.choice(np.flatnonzero(m)) for m in info["action_mask"]])
+
+    for _ in range(20):
+        _, _, _, _, info = envs.step(actions(info))
+    n = max(1, steps // num_envs)
+    t = time.perf_counter()
+    for _ in range(n):
+        _, _, _, _, info = envs.step(actions(info))
+    dt = time.perf_counter() - t
+    envs.close()
+    return n * num_envs / dt
+
+
+def main_vector(args) -> None:
+    counts = [int(c) for c in args.vector.split(",")]
+    configs = [(1, "sync")] + [(c, "async") for c in counts]
+    rows = {c: [] for c in configs}
+    for k in range(args.repeats):
+        for num_envs, vector in configs:
+            rows[(num_envs, vector)].append(bench_vector(args.steps, args.seed + k, num_envs, vector))
+    print(f"GL backend: {os.environ.get('MUJOCO_GL')}, LP_NUM_THREADS={os.environ.get('LP_NUM_THREADS')}, "
+          f"{args.repeats} windows of {args.steps} env steps (medians), cpus={os.cpu_count()}")
+    base = float(np.median(rows[(1, "sync")]))
+    for (num_envs, vector), v in rows.items():
+        med = float(np.median(v))
+        print(f"{vector:5s} vector env, {num_envs} env(s): {med:6.0f} env steps/s   ratio to one in-process env {med / base:.2f}")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=5000, help="steps per window")
     ap.add_argument("--repeats", type=int, default=3, help="windows; medians are printed")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--vector", default="", help="comma-separated worker counts: time train.py's vector envs instead")
     args = ap.parse_args()
+    if args.vector:
+        return main_vector(args)
     rows: dict[str, list] = {k: [] for k in ("bare", "culled", "sim0", "sim", "env0", "env")}
     shares = []
     for k in range(args.repeats):
