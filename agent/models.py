@@ -153,8 +153,8 @@ class InstructionEncoder(nn.Module):
     and the backward state at the first.
 
     On a CPU the GRUs run through ``agent.rnn.gru_recurrence`` (both directions in one stacked
-    recurrence, a hand-written backward pass; about half the time of ``nn.GRU``'s forward and
-    backward for a batch of 32 instructions) with the ``nn.GRU`` modules' own parameters;
+    recurrence, a hand-written backward pass; ``scripts/bench_update.py`` times an update with
+    each) with the ``nn.GRU`` modules' own parameters;
     elsewhere, or with ``use_recurrence = False``, through ``nn.GRU``. Both compute the same
     function (``tests/agent/test_rnn.py``).
     """
