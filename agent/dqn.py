@@ -22,7 +22,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from agent.models import ModelConfig, TextEncoding, build_model, detach_text, interaction_mask
+from agent.models import ModelConfig, TextEncoding, build_model, detach_text, encode_instructions, interaction_mask
 
 OBS_FIELDS = ("rgb", "tokens", "objects", "subgoals_done")
 
@@ -69,30 +69,6 @@ def resolve_amp_bf16(value: bool | str, device: torch.device | str = "cpu") -> b
     raise ValueError(f"amp_bf16 must be auto, on or off; got {value!r}")
 
 
-def autocast_encoder(model: nn.Module, dtype: torch.dtype = torch.bfloat16) -> bool:
-    """Let ``model.encoder`` (the CNN, most of the compute) run under CPU/CUDA autocast and hand
-    its features back as float32, so the attention and Q heads stay in full precision. Autocast
-    is on only while ``model.encoder.amp_active`` is True (the learner sets it for its updates;
-    acting on a few frames is faster in float32). Weights and their checkpoints are unchanged
-    (fp32 master weights). Returns False for a model without an ``encoder``."""
-    encoder = getattr(model, "encoder", None)
-    if encoder is None:
-        return False
-    inner = type(encoder).forward
-    device_type = next(encoder.parameters()).device.type
-    encoder.amp_active = False
-
-    def forward(rgb):
-        if not encoder.amp_active:
-            return inner(encoder, rgb)
-        with torch.autocast(device_type, dtype=dtype):
-            out = inner(encoder, rgb)
-        return out.float()
-
-    encoder.forward = forward  # an instance attribute: state_dict keys stay the same
-    return True
-
-
 def valid_actions(obs: Mapping[str, torch.Tensor], num_objects: int) -> torch.Tensor:
     """(B, A) bool: interactions on objects in view (the model's own mask), narrowed by the env's
     ``action_mask`` when the observation carries one. Without the env's mask, a no-op (a failed
@@ -110,22 +86,6 @@ def _inputs(obs: Mapping[str, torch.Tensor]) -> tuple[torch.Tensor, ...]:
     return tuple(obs[k] for k in OBS_FIELDS)
 
 
-class _Autocast:
-    """Turns the encoders' bfloat16 autocast on for the duration of an update."""
-
-    def __init__(self, models, enabled: bool):
-        self.encoders = [m.encoder for m in models] if enabled else []
-
-    def __enter__(self):
-        for e in self.encoders:
-            e.amp_active = True
-
-    def __exit__(self, *exc):
-        for e in self.encoders:
-            e.amp_active = False
-        return False
-
-
 class DoubleDQN:
     """Online and target Q-networks, their optimiser and the Double-DQN update.
 
@@ -136,8 +96,10 @@ class DoubleDQN:
         target_update_period: updates between hard target copies (used when ``tau == 1``).
         tau: Polyak coefficient; ``1.0`` means hard copies.
         device: torch device of both nets.
-        amp_bf16: run the image encoders in bfloat16 autocast (``autocast_encoder``); about
-            20 % faster updates with the Nature CNN on CPUs with AMX/AVX512-BF16.
+        amp_bf16: run the image encoders of an update in bfloat16 (``ConvEncoder.forward_lowp``:
+            float32 master weights cast once per update, the target net's once per copy; the
+            features, attention and heads stay float32); faster updates with the Nature CNN on
+            CPUs with AMX bf16 (``scripts/bench_update.py``). Acting stays float32.
     """
 
     def __init__(
@@ -163,9 +125,7 @@ class DoubleDQN:
         self.target.load_state_dict(self.online.state_dict())
         self.target.requires_grad_(False)
         self.amp_bf16 = bool(amp_bf16)
-        if self.amp_bf16:
-            autocast_encoder(self.online)
-            autocast_encoder(self.target)
+        self._target_lowp: list[torch.Tensor] | None = None  # bf16 target encoder weights, per copy
         self.optimizer = make_adam(self.online.parameters(), lr=lr, eps=adam_eps)
         self.updates = 0
 
@@ -214,16 +174,72 @@ class DoubleDQN:
     def loss(self, batch: Mapping[str, Any]) -> tuple[torch.Tensor, torch.Tensor]:
         """Huber TD loss of a batch and Q(s, a) of the taken actions.
 
-        A transition's s and s' belong to one episode, so they carry the same instruction: the
-        online net encodes it once, and the argmax over s' reuses that encoding (detached).
-        The check is exact, so a batch whose instructions differ is encoded twice."""
-        obs, next_obs = batch["obs"], batch["next_obs"]
-        with _Autocast((self.online, self.target), self.amp_bf16):
-            text = self.online.text(obs["tokens"])
-            shared = detach_text(text) if torch.equal(obs["tokens"], next_obs["tokens"]) else None
-            y = self.td_target(next_obs, batch["ret"], batch["discount"], online_text=shared)
-            q = self.online(*_inputs(obs), text=text).q.gather(1, batch["action"][:, None]).squeeze(1)
+        Computed with as few passes as the maths allows (``scripts/bench_update.py`` times it):
+
+        * A transition's s and s' belong to one episode, so they carry the same instruction:
+          the online and the target net encode it in one stacked recurrence
+          (``encode_instructions``), and s' reuses the online encoding. The check is exact, so
+          a batch whose instructions differ is encoded for each pass.
+        * The CNN runs on s (with gradients) and on s' (without) apart, and the online heads then
+          run once on the rows of s and s' together; only the rows of s enter the loss.
+        * With ``amp_bf16`` the CNNs run in bfloat16 from weights cast once per update (online)
+          or once per target copy (target).
+
+        ``tests/agent/test_dqn.py`` checks the loss and its gradients against the update written
+        out pass by pass. A network without ``image_features`` takes that written-out path.
+        """
+        online, target = self.online, self.target
+        if not (hasattr(online, "image_features") and hasattr(target, "image_features")):
+            return self._loss_by_passes(batch)
+        obs, nxt = batch["obs"], batch["next_obs"]
+        b = obs["tokens"].shape[0]
+        same = torch.equal(obs["tokens"], nxt["tokens"])
+        if same:
+            text, target_text = encode_instructions([online.text, target.text], obs["tokens"])
+            target_text = detach_text(target_text)
+        else:
+            text, target_text = online.text(obs["tokens"]), None
+        lowp = online.encoder.lowp_weights() if self.amp_bf16 else None
+        features = online.image_features(obs["rgb"], lowp)
+        with torch.no_grad():
+            next_features = online.image_features(nxt["rgb"], lowp)
+            target_features = target.image_features(nxt["rgb"], self.target_lowp())
+        if same:
+            both = lambda k: torch.cat([obs[k], nxt[k]])  # noqa: E731
+            joint = TextEncoding(*(torch.cat([t, t.detach()]) for t in text))
+            q_all = online(None, both("tokens"), both("objects"), both("subgoals_done"), text=joint,
+                           features=torch.cat([features, next_features])).q
+            q_s, q_next_online = q_all[:b], q_all[b:].detach()
+        else:
+            q_s = online(None, obs["tokens"], obs["objects"], obs["subgoals_done"], text=text, features=features).q
+            with torch.no_grad():
+                q_next_online = online(None, nxt["tokens"], nxt["objects"], nxt["subgoals_done"],
+                                       features=next_features).q
+        with torch.no_grad():
+            a_star = q_next_online.masked_fill(~valid_actions(nxt, self.cfg.num_objects), float("-inf")).argmax(dim=1)
+            q_next = target(None, nxt["tokens"], nxt["objects"], nxt["subgoals_done"], text=target_text,
+                            features=target_features).q
+            y = batch["ret"] + batch["discount"] * q_next.gather(1, a_star[:, None]).squeeze(1)
+        q = q_s.gather(1, batch["action"][:, None]).squeeze(1)
         return F.smooth_l1_loss(q, y), q.detach()
+
+    def _loss_by_passes(self, batch: Mapping[str, Any]) -> tuple[torch.Tensor, torch.Tensor]:
+        """The loss with one plain forward pass per network and batch (float32)."""
+        obs, next_obs = batch["obs"], batch["next_obs"]
+        text = self.online.text(obs["tokens"])
+        shared = detach_text(text) if torch.equal(obs["tokens"], next_obs["tokens"]) else None
+        y = self.td_target(next_obs, batch["ret"], batch["discount"], online_text=shared)
+        q = self.online(*_inputs(obs), text=text).q.gather(1, batch["action"][:, None]).squeeze(1)
+        return F.smooth_l1_loss(q, y), q.detach()
+
+    def target_lowp(self) -> list[torch.Tensor] | None:
+        """The target encoder's bfloat16 weights with ``amp_bf16`` (cast once per target copy), else None."""
+        if not self.amp_bf16:
+            return None
+        if self._target_lowp is None:
+            with torch.no_grad():
+                self._target_lowp = self.target.encoder.lowp_weights()
+        return self._target_lowp
 
     def update(self, batch: Mapping[str, Any]) -> dict[str, float]:
         """One gradient step on a batch (torch tensors, as from ``batch_to_torch``)."""
@@ -244,8 +260,10 @@ class DoubleDQN:
         target = list(self.target.parameters())
         if self.tau < 1.0 and not force:
             torch._foreach_lerp_(target, online, self.tau)
+            self._target_lowp = None
         elif force or self.updates % self.target_update_period == 0:
             torch._foreach_copy_(target, online)
+            self._target_lowp = None
         for bt, bo in zip(self.target.buffers(), self.online.buffers()):
             bt.copy_(bo)
 
@@ -263,6 +281,7 @@ class DoubleDQN:
         self.target.load_state_dict(state["target"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.updates = int(state["updates"])
+        self._target_lowp = None
 
 
 def batch_to_torch(batch: Mapping[str, Any], device: torch.device | str = "cpu") -> dict[str, Any]:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 __all__ = ["ENCODERS", "ConvEncoder", "build_encoder"]
 
@@ -76,6 +77,29 @@ class ConvEncoder(nn.Module):
 
     def forward(self, rgb: torch.Tensor) -> torch.Tensor:
         return self.project(self.conv_map(rgb))
+
+    # Low precision (the learner's bfloat16 updates). The weights are cast once per update, or
+    # once per target-net copy, and handed in, which is what autocast would do on every call.
+    def lowp_weights(self, dtype: torch.dtype = torch.bfloat16) -> list[torch.Tensor]:
+        """The conv and projection weights and biases cast to ``dtype`` (differentiable casts;
+        channels_last kept), in the order ``conv_map_lowp`` and ``forward_lowp`` read them."""
+        params = [t for m in self.conv if isinstance(m, nn.Conv2d) for t in (m.weight, m.bias)]
+        return [t.to(dtype) for t in params + [self.fc.weight, self.fc.bias]]
+
+    def conv_map_lowp(self, rgb: torch.Tensor, weights: list[torch.Tensor]) -> torch.Tensor:
+        """``conv_map`` computed in the dtype of ``weights`` (from ``lowp_weights``); the map keeps it."""
+        x = rgb.permute(0, 3, 1, 2).to(weights[0].dtype).mul_(1.0 / 255.0)
+        x = x.contiguous(memory_format=torch.channels_last)
+        convs = [m for m in self.conv if isinstance(m, nn.Conv2d)]
+        for i, conv in enumerate(convs):
+            x = torch.relu_(F.conv2d(x, weights[2 * i], weights[2 * i + 1], conv.stride))
+        return x
+
+    def forward_lowp(self, rgb: torch.Tensor, weights: list[torch.Tensor]) -> torch.Tensor:
+        """``forward`` computed in the dtype of ``weights``; e_obs is handed back as float32."""
+        fmap = self.conv_map_lowp(rgb, weights)
+        flat = fmap.permute(0, 2, 3, 1).reshape(fmap.shape[0], -1)
+        return torch.relu(F.linear(flat, weights[-2], weights[-1])).float()
 
 
 def build_encoder(name: str, features: int) -> ConvEncoder:

@@ -12,10 +12,11 @@ Models (``ModelConfig.name``):
 * ``"full"``: as ``"ours"`` but with the atomic Q_int^full (Eq. 6) (ablation (b)).
 * ``"rnn"``, ``"gated_attention"``: the baselines (a fixed instruction encoding).
 
-Every model's ``forward(rgb, tokens, objects, subgoals_done, text=None)`` returns a
-``ModelOutput``; ``text`` is an optional ``TextEncoding`` of ``tokens`` from the
+Every model's ``forward(rgb, tokens, objects, subgoals_done, text=None, features=None)``
+returns a ``ModelOutput``; ``text`` is an optional ``TextEncoding`` of ``tokens`` from the
 model's own ``text`` module (the Double-DQN update encodes an instruction batch once for
-s and s'). Q-values of interactions on objects absent from ``objects`` are
+s and s'), and ``features`` an optional ``model.image_features(rgb)`` (then ``rgb`` is not
+read), so that the update can run the CNN and the heads separately. Q-values of interactions on objects absent from ``objects`` are
 set to ``MASKED_Q``. Instructions are 0-padded at the end (``PAD = 0``).
 """
 
@@ -44,6 +45,7 @@ __all__ = [
     "ModelOutput",
     "TextEncoding",
     "detach_text",
+    "encode_instructions",
     "interaction_mask",
     "build_model",
     "count_parameters",
@@ -168,34 +170,54 @@ class InstructionEncoder(nn.Module):
 
     def forward(self, tokens: torch.Tensor) -> TextEncoding:
         """tokens (B, L) -> H (B, L', D), valid (B, L') bool, final (B, D); L' = max length."""
-        tokens = tokens.long()
-        lengths = (tokens != 0).sum(dim=1).clamp_(min=1)
-        lmax = int(lengths.max())
-        tokens = tokens[:, :lmax]
-        e = self.embedding(tokens)
-        pos = torch.arange(lmax, device=tokens.device)[None, :]
-        valid = pos < lengths[:, None]
-        rows = torch.arange(e.shape[0], device=e.device)
-        idx = None
-        if self.gru_backward is not None:
-            # position i of the reversed row holds token len-1-i; padding stays at the end
-            rev = torch.where(valid, lengths[:, None] - 1 - pos, pos)
-            idx = rev[:, :, None].expand_as(e)
-        if self.use_recurrence and e.device.type == "cpu":
-            grus = [self.gru] if idx is None else [self.gru, self.gru_backward]
-            x = e[None] if idx is None else torch.stack([e, torch.gather(e, 1, idx)])
-            w = [torch.stack([getattr(g, name) for g in grus]) for name in _GRU_PARAMS]
-            hs = gru_recurrence(x, *w)
-            h, hb = hs[0], (hs[1] if idx is not None else None)
-        else:
-            h, _ = self.gru(e)
-            hb = self.gru_backward(torch.gather(e, 1, idx))[0] if idx is not None else None
+        return encode_instructions([self], tokens)[0]
+
+
+def encode_instructions(encoders: list[InstructionEncoder], tokens: torch.Tensor) -> list[TextEncoding]:
+    """Encode one instruction batch with several ``InstructionEncoder`` s of the same shape (e.g.
+    the online and the target net's), one ``TextEncoding`` each. On a CPU all their GRUs run as
+    one stacked ``gru_recurrence``, so the per-step cost of the recurrence is paid once."""
+    bidirectional = {e.gru_backward is not None for e in encoders}
+    if len(bidirectional) != 1:
+        raise ValueError("encode_instructions needs encoders that are all uni- or all bidirectional")
+    bidirectional = bidirectional.pop()
+    tokens = tokens.long()
+    lengths = (tokens != 0).sum(dim=1).clamp_(min=1)
+    lmax = int(lengths.max())
+    tokens = tokens[:, :lmax]
+    embeds = [enc.embedding(tokens) for enc in encoders]
+    pos = torch.arange(lmax, device=tokens.device)[None, :]
+    valid = pos < lengths[:, None]
+    rows = torch.arange(tokens.shape[0], device=tokens.device)
+    idx = None
+    if bidirectional:
+        # position i of the reversed row holds token len-1-i; padding stays at the end
+        rev = torch.where(valid, lengths[:, None] - 1 - pos, pos)
+        idx = rev[:, :, None].expand_as(embeds[0])
+    per_dir = 2 if bidirectional else 1
+    if all(enc.use_recurrence for enc in encoders) and tokens.device.type == "cpu":
+        grus = [g for enc in encoders for g in ([enc.gru, enc.gru_backward] if bidirectional else [enc.gru])]
+        xs = [x for e in embeds for x in ([e, torch.gather(e, 1, idx)] if bidirectional else [e])]
+        w = [torch.stack([getattr(g, name) for g in grus]) for name in _GRU_PARAMS]
+        # the stacks of the leading encoders whose weights train; those after need no gradient
+        trained = next((i for i, enc in enumerate(encoders)
+                        if not any(p.requires_grad for p in enc.parameters())), len(encoders))
+        if trained == 0 or any(p.requires_grad for enc in encoders[trained:] for p in enc.parameters()):
+            trained = len(encoders)
+        hs = gru_recurrence(torch.stack(xs), *w, grad_stacks=per_dir * trained).unbind(0)
+        states = [(hs[per_dir * i], hs[per_dir * i + 1] if bidirectional else None) for i in range(len(encoders))]
+    else:
+        states = [(enc.gru(e)[0], enc.gru_backward(torch.gather(e, 1, idx))[0] if bidirectional else None)
+                  for enc, e in zip(encoders, embeds)]
+    out = []
+    for h, hb in states:
         final = h[rows, lengths - 1]
         if hb is not None:
             hb = torch.gather(hb, 1, idx)  # the reversal is its own inverse
             final = final + hb[:, 0]
             h = h + hb
-        return TextEncoding(h, valid, final)
+        out.append(TextEncoding(h, valid, final))
+    return out
 
 
 class SubgoalAttention(nn.Module):
@@ -263,10 +285,15 @@ class AttentionQNet(nn.Module):
         else:
             self.f_int = _mlp(ctx, cfg.hidden, NUM_INTERACTIONS * n)
 
-    def forward(self, rgb, tokens, objects, subgoals_done, text: TextEncoding | None = None) -> ModelOutput:
+    def image_features(self, rgb: torch.Tensor, lowp: list[torch.Tensor] | None = None) -> torch.Tensor:
+        """e_obs (B, cnn_features) float32; ``lowp``: low-precision encoder weights (``ConvEncoder.lowp_weights``)."""
+        return self.encoder(rgb) if lowp is None else self.encoder.forward_lowp(rgb, lowp)
+
+    def forward(self, rgb, tokens, objects, subgoals_done, text: TextEncoding | None = None,
+                features: torch.Tensor | None = None) -> ModelOutput:
         n = self.cfg.num_objects
         objects = objects.long()
-        e_obs = self.encoder(rgb)
+        e_obs = self.encoder(rgb) if features is None else features
         h, tok_valid, _ = self.text(tokens) if text is None else text
         n_sg = subgoals_done.long().clamp(0, self.cfg.max_subgoals)
         t_sg, w_text = self.subgoal_attention(self.subgoal_embedding(n_sg), h, tok_valid)
@@ -305,8 +332,13 @@ class RNNQNet(nn.Module):
         self.subgoal_embedding = nn.Embedding(cfg.max_subgoals + 1, d)
         self.head = _mlp(cfg.cnn_features + 2 * d, cfg.hidden, cfg.num_actions)
 
-    def forward(self, rgb, tokens, objects, subgoals_done, text: TextEncoding | None = None) -> ModelOutput:
-        e_obs = self.encoder(rgb)
+    def image_features(self, rgb: torch.Tensor, lowp: list[torch.Tensor] | None = None) -> torch.Tensor:
+        """e_obs (B, cnn_features) float32; ``lowp``: low-precision encoder weights (``ConvEncoder.lowp_weights``)."""
+        return self.encoder(rgb) if lowp is None else self.encoder.forward_lowp(rgb, lowp)
+
+    def forward(self, rgb, tokens, objects, subgoals_done, text: TextEncoding | None = None,
+                features: torch.Tensor | None = None) -> ModelOutput:
+        e_obs = self.encoder(rgb) if features is None else features
         _, _, instr = self.text(tokens) if text is None else text
         s = self.subgoal_embedding(subgoals_done.long().clamp(0, self.cfg.max_subgoals))
         q = self.head(torch.cat([e_obs, instr, s], dim=1))
@@ -331,8 +363,14 @@ class GatedAttentionQNet(nn.Module):
         self.subgoal_embedding = nn.Embedding(cfg.max_subgoals + 1, d)
         self.head = _mlp(cfg.cnn_features + d, cfg.hidden, cfg.num_actions)
 
-    def forward(self, rgb, tokens, objects, subgoals_done, text: TextEncoding | None = None) -> ModelOutput:
-        fmap = self.encoder.conv_map(rgb)
+    def image_features(self, rgb: torch.Tensor, lowp: list[torch.Tensor] | None = None) -> torch.Tensor:
+        """The last conv map (B, C, h, w) float32, which the instruction gates; ``lowp``: low-precision
+        encoder weights (``ConvEncoder.lowp_weights``; the projection after the gate stays float32)."""
+        return self.encoder.conv_map(rgb) if lowp is None else self.encoder.conv_map_lowp(rgb, lowp).float()
+
+    def forward(self, rgb, tokens, objects, subgoals_done, text: TextEncoding | None = None,
+                features: torch.Tensor | None = None) -> ModelOutput:
+        fmap = self.encoder.conv_map(rgb) if features is None else features
         _, _, instr = self.text(tokens) if text is None else text
         gate = torch.sigmoid(self.gate(instr))[:, :, None, None]
         e = self.encoder.project(fmap * gate)

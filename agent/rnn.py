@@ -24,16 +24,19 @@ import torch
 
 class _GRURecurrence(torch.autograd.Function):
     """hs = GRU recurrence over gi; shapes: gi (S, B, L, 3D), w_hh (S, 3D, D), b_hh (S, 3D),
-    hs (S, B, L, D); S independent GRUs, initial state zero."""
+    hs (S, B, L, D); S independent GRUs, initial state zero. Only the first ``grad_stacks``
+    GRUs are differentiated; the others get zero gradients (for stacks whose inputs and weights
+    need none, such as a target network's)."""
 
     @staticmethod
-    def forward(ctx, gi: torch.Tensor, w_hh: torch.Tensor, b_hh: torch.Tensor) -> torch.Tensor:
+    def forward(ctx, gi: torch.Tensor, w_hh: torch.Tensor, b_hh: torch.Tensor, grad_stacks: int) -> torch.Tensor:
         s, b, length, three_d = gi.shape
         d = three_d // 3
         w_t = w_hh.transpose(1, 2)  # (S, D, 3D)
         bias = b_hh[:, None, :]
         h = gi.new_zeros(s, b, d)
         save = any(ctx.needs_input_grad)
+        keep = slice(None) if grad_stacks == s else slice(0, grad_stacks)
         hs, rzs, ns, ghns = [], [], [], []
         for g in gi.unbind(2):
             gh = torch.baddbmm(bias, h, w_t)  # (S, B, 3D)
@@ -47,42 +50,53 @@ class _GRURecurrence(torch.autograd.Function):
                 ns.append(n)
                 ghns.append(gh_n)
         out = torch.stack(hs, dim=2)
+        ctx.total = s
         if save:
-            gates = torch.cat([torch.stack(rzs, dim=2), torch.stack(ns, dim=2)], dim=-1)
-            ctx.save_for_backward(out, gates, torch.stack(ghns, dim=2), w_hh)
+            gates = torch.cat([torch.stack(rzs, dim=2), torch.stack(ns, dim=2)], dim=-1)[keep]
+            # the output itself (not a view of it: that would tie a reference cycle to this node)
+            ctx.save_for_backward(out, gates, torch.stack(ghns, dim=2)[keep], w_hh)
         return out
 
     @staticmethod
     def backward(ctx, grad_out: torch.Tensor):
         out, gates, ghn, w_hh = ctx.saved_tensors
-        s, b, length, d = out.shape
+        s = gates.shape[0]  # the differentiated stacks
+        out, w_hh, grad_out = out[:s], w_hh[:s], grad_out[:s]
+        b, length, d = out.shape[1:]
         r_all, z_all, n_all = gates[..., :d], gates[..., d: 2 * d], gates[..., 2 * d:]
         h_prev_all = torch.cat([out.new_zeros(s, b, 1, d), out[:, :, :-1]], dim=2)
-        # step-independent factors, for all steps at once
-        dn_factor = ((1.0 - z_all) * (1.0 - n_all * n_all)).unbind(2)  # dh -> pre-tanh of n
-        dz_factor = ((h_prev_all - n_all) * z_all * (1.0 - z_all)).unbind(2)  # dh -> pre-sigmoid of z
-        dr_factor = (ghn * r_all * (1.0 - r_all)).unbind(2)  # d(pre-tanh n) -> pre-sigmoid of r
-        r_t, z_t, g_t = r_all.unbind(2), z_all.unbind(2), grad_out.unbind(2)
-        dgh = [None] * length  # per step: d(pre r), d(pre z), d(gh_n)
-        dgi_n = [None] * length
-        dh = None
+        # step-independent factors, for all steps at once: with dh the gradient of a step's
+        # state, d(pre-sigmoid r), d(pre-sigmoid z), d(gh_n) are dh times these three
+        dn_factor = (1.0 - z_all) * (1.0 - n_all * n_all)  # dh -> pre-tanh of n
+        factors = torch.stack([dn_factor * ghn * r_all * (1.0 - r_all),
+                               (h_prev_all - n_all) * z_all * (1.0 - z_all),
+                               dn_factor * r_all], dim=3)  # (S, B, L, 3, D)
+        f_t, z_t, g_t = factors.unbind(2), z_all.unbind(2), grad_out.unbind(2)
+        dgh: list[torch.Tensor] = [None] * length  # per step: d(pre r), d(pre z), d(gh_n)
+        dhs: list[torch.Tensor] = [None] * length
+        dh = g_t[length - 1]
         for t in range(length - 1, -1, -1):
-            dh = g_t[t] if dh is None else dh + g_t[t]
-            dn = dh * dn_factor[t]
-            dgi_n[t] = dn
-            dgh[t] = torch.cat([dn * dr_factor[t], dh * dz_factor[t], dn * r_t[t]], dim=-1)
-            if t > 0:
-                dh = torch.baddbmm(dh * z_t[t], dgh[t], w_hh)  # dh_prev = dh * z + dgh @ W_hh
+            dhs[t] = dh
+            dgh[t] = (dh[:, :, None, :] * f_t[t]).view(s, b, 3 * d)
+            if t > 0:  # dh_prev = g_prev + dh * z + dgh @ W_hh
+                dh = torch.baddbmm(torch.addcmul(g_t[t - 1], dh, z_t[t]), dgh[t], w_hh)
         dgh_all = torch.stack(dgh, dim=2)  # (S, B, L, 3D)
-        dgi = torch.cat([dgh_all[..., : 2 * d], torch.stack(dgi_n, dim=2)], dim=-1)
+        dgi = torch.cat([dgh_all[..., : 2 * d], torch.stack(dhs, dim=2) * dn_factor], dim=-1)
         grad_w = torch.bmm(dgh_all.reshape(s, b * length, 3 * d).transpose(1, 2),
                            h_prev_all.reshape(s, b * length, d))
         grad_b = dgh_all.sum(dim=(1, 2))
-        return dgi, grad_w, grad_b
+        return _pad(dgi, ctx.total), _pad(grad_w, ctx.total), _pad(grad_b, ctx.total), None
+
+
+def _pad(grad: torch.Tensor, stacks: int) -> torch.Tensor:
+    """Zero gradients for the stacks after the differentiated ones."""
+    if grad.shape[0] == stacks:
+        return grad
+    return torch.cat([grad, grad.new_zeros((stacks - grad.shape[0],) + grad.shape[1:])])
 
 
 def gru_recurrence(x: torch.Tensor, w_ih: torch.Tensor, w_hh: torch.Tensor,
-                   b_ih: torch.Tensor, b_hh: torch.Tensor) -> torch.Tensor:
+                   b_ih: torch.Tensor, b_hh: torch.Tensor, grad_stacks: int | None = None) -> torch.Tensor:
     """S stacked single-layer GRUs from a zero state.
 
     Args:
@@ -90,9 +104,14 @@ def gru_recurrence(x: torch.Tensor, w_ih: torch.Tensor, w_hh: torch.Tensor,
         w_ih, w_hh: (S, 3D, E) and (S, 3D, D), ``nn.GRU``'s ``weight_ih_l0``/``weight_hh_l0``
             of each GRU stacked.
         b_ih, b_hh: (S, 3D).
+        grad_stacks: differentiate only the first this many GRUs (default: all); the others'
+            inputs and weights get zero gradients, so it is for stacks that need none.
     Returns:
         (S, B, L, D) hidden states at every step.
     """
     s, b, length, e = x.shape
+    grad_stacks = s if grad_stacks is None else int(grad_stacks)
+    if not 1 <= grad_stacks <= s:
+        raise ValueError(f"grad_stacks must be between 1 and the {s} stacked GRUs, got {grad_stacks}")
     gi = torch.baddbmm(b_ih[:, None, :], x.reshape(s, b * length, e), w_ih.transpose(1, 2))
-    return _GRURecurrence.apply(gi.reshape(s, b, length, -1), w_hh, b_hh)
+    return _GRURecurrence.apply(gi.reshape(s, b, length, -1), w_hh, b_hh, grad_stacks)

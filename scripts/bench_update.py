@@ -57,7 +57,7 @@ def make_batch(rng, frames, batch: int, tokens: int, vocab: int):
             "ret": torch.randn(batch), "discount": torch.full((batch,), 0.97)}
 
 
-def build(opts, text_encoder: str, recurrence: bool, amp: bool, null: bool) -> DoubleDQN:
+def build(opts, text_encoder: str, recurrence: bool, amp: bool, null: bool, by_passes: bool = False) -> DoubleDQN:
     torch.manual_seed(0)
     cfg = ModelConfig(opts.model, num_objects=29, vocab_size=opts.vocab, encoder=opts.encoder, text_encoder=text_encoder)
     learner = DoubleDQN(cfg, lr=2.5e-4, amp_bf16=amp and not null)
@@ -69,6 +69,8 @@ def build(opts, text_encoder: str, recurrence: bool, amp: bool, null: bool) -> D
         learner.target.load_state_dict(learner.online.state_dict())
         learner.target.requires_grad_(False)
         learner.optimizer = make_adam(learner.online.parameters(), lr=2.5e-4)
+    if by_passes:
+        learner.loss = learner._loss_by_passes
     return learner
 
 
@@ -87,8 +89,9 @@ def main() -> None:
     rng = np.random.default_rng(0)
     frames = rng.integers(0, 256, (20_000, 84, 84, 3), dtype=np.uint8)
 
-    configs = [(te, rec, amp, null) for null in (False, True) for te in ("gru", "bigru")
+    configs = [(te, rec, amp, null, False) for null in (False, True) for te in ("gru", "bigru")
                for rec in (False, True) for amp in ((True, False) if not null else (False,))]
+    configs += [("bigru", True, False, null, True) for null in (False, True)]
     learners = {c: build(opts, *c) for c in configs}
     times: dict[tuple, list[float]] = {c: [] for c in configs}
     for learner in learners.values():  # warm-up
@@ -103,11 +106,12 @@ def main() -> None:
 
     print(f"bench_update: model={opts.model} encoder={opts.encoder} threads={opts.threads} batch={opts.batch_size} "
           f"tokens<={opts.tokens} rounds={opts.rounds}x{opts.updates} updates (ms per update, median of rounds)")
-    print(f"  {'text':6s} {'recurrence':10s} {'amp_bf16':8s} {'encoder':12s} {'ms':>6s}  rounds")
+    print(f"  {'text':6s} {'recurrence':10s} {'amp_bf16':8s} {'encoder':12s} {'loss':8s} {'ms':>6s}  rounds")
     for c in configs:
-        te, rec, amp, null = c
+        te, rec, amp, null, by_passes = c
         print(f"  {te:6s} {'agent.rnn' if rec else 'nn.GRU':10s} {'on' if amp else 'off':8s} "
-              f"{'null' if null else opts.encoder:12s} {statistics.median(times[c]):6.1f}  "
+              f"{'null' if null else opts.encoder:12s} {'passes' if by_passes else 'shared':8s} "
+              f"{statistics.median(times[c]):6.1f}  "
               + " ".join(f"{t:.1f}" for t in times[c]))
 
 

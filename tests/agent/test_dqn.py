@@ -240,3 +240,33 @@ def test_amp_bf16_setting_resolves_on_off_auto_and_refuses_others():
     assert resolve_amp_bf16("auto", "cpu") is cpu_has_amx_bf16()
     with pytest.raises(ValueError, match="auto, on or off"):
         resolve_amp_bf16("maybe")
+
+
+def test_amp_target_encoder_weights_are_cast_once_per_target_copy():
+    learner = _learner(amp_bf16=True, target_update_period=2, lr=1e-3)
+    batch = _batch(8, seed=7)
+    learner.update(batch)  # update 1: no copy
+    cached = learner.target_lowp()
+    assert cached is learner.target_lowp() and all(w.dtype == torch.bfloat16 for w in cached)
+    learner.update(batch)  # update 2: hard copy, so the cast weights are stale
+    fresh = learner.target_lowp()
+    assert fresh is not cached
+    for got, want in zip(fresh, learner.target.encoder.lowp_weights()):
+        assert torch.equal(got, want)
+    assert not all(torch.equal(a, b) for a, b in zip(fresh, cached))
+    learner.load_state_dict(_learner(amp_bf16=True).state_dict())
+    assert learner.target_lowp() is not fresh
+    assert _learner().target_lowp() is None  # float32 learner
+
+
+@pytest.mark.parametrize("name", MODEL_NAMES)
+def test_amp_loss_is_close_to_the_float32_loss(name):
+    learner = _learner(name=name, amp_bf16=True)
+    with torch.no_grad():
+        for p in learner.target.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    batch = _batch(seed=8)
+    batch["next_obs"]["tokens"] = batch["obs"]["tokens"].clone()
+    loss, _ = learner.loss(batch)
+    want = _reference_loss(learner, batch)
+    torch.testing.assert_close(loss, want, rtol=0.05, atol=1e-3)

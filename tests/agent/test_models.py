@@ -14,6 +14,7 @@ from agent.models import (
     ModelConfig,
     build_model,
     count_parameters,
+    encode_instructions,
     interaction_mask,
 )
 
@@ -200,3 +201,57 @@ def test_instruction_encoder_context_and_padding(bidirectional):
     first_changed = (ha[0, 0] - hc[0, 0]).abs().max() > 1e-4
     assert bool(first_changed) == bidirectional
     assert (fa - fc).abs().max() > 1e-4
+
+
+@pytest.mark.parametrize("bidirectional", [False, True])
+def test_encode_instructions_of_two_encoders_equals_encoding_apart(bidirectional):
+    """The online and target encoders in one stacked recurrence give each its own encoding, and
+    gradients reach only the encoder that trains (the target's weights need none)."""
+    _, tokens, _, _ = make_batch(b=5, L=11, seed=6)
+    torch.manual_seed(1)
+    online = InstructionEncoder(V, 16, bidirectional=bidirectional).double()
+    target = InstructionEncoder(V, 16, bidirectional=bidirectional).double().requires_grad_(False)
+    joint_online, joint_target = encode_instructions([online, target], tokens)
+    ref_online, ref_target = online(tokens), target(tokens)
+    for got, want in ((joint_online, ref_online), (joint_target, ref_target)):
+        torch.testing.assert_close(got.states, want.states, rtol=0, atol=1e-12)
+        torch.testing.assert_close(got.final, want.final, rtol=0, atol=1e-12)
+        assert torch.equal(got.valid, want.valid)
+    assert joint_target.states.requires_grad  # part of the stacked graph, but ...
+    loss = lambda t: (t.states * t.valid[..., None]).tanh().sum() + t.final.pow(2).sum()  # noqa: E731
+    got = torch.autograd.grad(loss(joint_online), list(online.parameters()))
+    want = torch.autograd.grad(loss(ref_online), list(online.parameters()))
+    for (name, _), g, w in zip(online.named_parameters(), got, want):
+        torch.testing.assert_close(g, w, rtol=1e-10, atol=1e-12, msg=name)
+    with pytest.raises(ValueError, match="all uni- or all bidirectional"):
+        encode_instructions([online, InstructionEncoder(V, 16, bidirectional=not bidirectional)], tokens)
+
+
+@pytest.mark.parametrize("encoder", ENCODERS)
+def test_low_precision_encoder_equals_autocast_and_trains_the_float32_weights(encoder):
+    """forward_lowp with weights cast once is what bfloat16 autocast computes on every call, and
+    its gradients reach the float32 master weights."""
+    rgb = make_batch(b=3, seed=7)[0]
+    m = model("ours", encoder)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        want = m.encoder(rgb).float()
+    got = m.encoder.forward_lowp(rgb, m.encoder.lowp_weights())
+    assert got.dtype == torch.float32 and got.shape == want.shape
+    torch.testing.assert_close(got, want, rtol=2e-2, atol=2e-2)
+    torch.testing.assert_close(got, m.encoder(rgb), rtol=5e-2, atol=5e-2)  # and close to float32
+    got.sum().backward()
+    for pname, p in m.encoder.named_parameters():
+        assert p.dtype == torch.float32 and p.grad is not None and p.grad.abs().sum() > 0, pname
+
+
+@pytest.mark.parametrize("name", MODEL_NAMES)
+def test_forward_from_image_features_equals_forward_from_pixels(name):
+    rgb, tokens, objects, subgoals = make_batch(b=4, seed=8)
+    m = model(name)
+    with torch.no_grad():
+        want = m(rgb, tokens, objects, subgoals)
+        got = m(None, tokens, objects, subgoals, features=m.image_features(rgb))
+    for a, b in zip(got, want):
+        assert (a is None) == (b is None)
+        if a is not None:
+            assert torch.equal(a, b)

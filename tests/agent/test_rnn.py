@@ -78,3 +78,26 @@ def test_instruction_encoder_recurrence_equals_nn_gru_path(bidirectional):
     assert grads_a.keys() == grads_b.keys()
     for name in grads_a:
         torch.testing.assert_close(grads_a[name], grads_b[name], rtol=1e-10, atol=1e-12, msg=name)
+
+
+def test_grad_stacks_differentiates_the_leading_stacks_only():
+    """With grad_stacks=k the first k GRUs get exactly the gradients of a full backward pass and
+    the others zeros; the forward pass is unchanged. Out of range is refused."""
+    torch.manual_seed(4)
+    x = torch.randn(4, 3, 5, 2, dtype=torch.float64, requires_grad=True)
+    w = [torch.randn(4, 9, 2, dtype=torch.float64, requires_grad=True),
+         torch.randn(4, 9, 3, dtype=torch.float64, requires_grad=True),
+         torch.randn(4, 9, dtype=torch.float64, requires_grad=True),
+         torch.randn(4, 9, dtype=torch.float64, requires_grad=True)]
+    weights = torch.randn(4, 3, 5, 3, dtype=torch.float64)
+    full_out = gru_recurrence(x, *w)
+    full = torch.autograd.grad((full_out * weights).sum(), [x, *w])
+    part_out = gru_recurrence(x, *w, grad_stacks=2)
+    part = torch.autograd.grad((part_out * weights).sum(), [x, *w])
+    assert torch.equal(part_out, full_out)
+    for g_full, g_part in zip(full, part):
+        torch.testing.assert_close(g_part[:2], g_full[:2], rtol=1e-12, atol=1e-12)
+        assert torch.count_nonzero(g_part[2:]) == 0 and torch.count_nonzero(g_full[2:]) > 0
+    for bad in (0, 5):
+        with pytest.raises(ValueError, match="grad_stacks must be between 1 and the 4 stacked GRUs"):
+            gru_recurrence(x, *w, grad_stacks=bad)
