@@ -70,7 +70,7 @@ def main() -> None:
     p.add_argument("--encoder", default="nature", help="nature (the paper's) | small")
     p.add_argument("--model", default="ours", help="Q-network name")
     p.add_argument("--amp-bf16", default="auto", choices=("auto", "on", "off"),
-                   help="bfloat16 autocast of the image encoder in updates (auto: on with AMX bf16)")
+                   help="the image encoders in bfloat16 inside updates (auto: on with AMX bf16)")
     p.add_argument("--num-envs", type=int, default=train.Args.num_envs, help="parallel envs")
     p.add_argument("--vector", default="async", help="async | sync")
     p.add_argument("--overlap", default="on", choices=("on", "off"),

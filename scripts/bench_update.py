@@ -1,6 +1,7 @@
 """Benchmark one Double-DQN update in isolation (no envs): milliseconds per update of a batch
 of 32 from a replay-sized pool of random frames, medians of repeated blocks, for the text
-encoders, the instruction recurrence (agent.rnn) on and off, and bfloat16 autocast on and off.
+encoders, the instruction recurrence (agent.rnn) on and off, the bfloat16 CNN on and off, and the
+loss as ``DoubleDQN.loss`` computes it (shared passes) or written out pass by pass.
 
     python scripts/bench_update.py                       # Nature CNN, 2 torch threads
     python scripts/bench_update.py --encoder small --threads 1

@@ -82,7 +82,7 @@ class Args:
     text_encoder: str = "bigru"
     """instruction encoder: bigru (a second GRU reads it backwards; states summed; held-out descriptions generalise better, see the README) | gru (the paper's)"""
     amp_bf16: str = "auto"
-    """bfloat16 autocast of the image encoder inside updates (heads and acting stay float32): on | off | auto (on for a CPU with AMX bf16)"""
+    """the image encoders in bfloat16 inside updates (heads and acting stay float32): on | off | auto (on for a CPU with AMX bf16)"""
 
     # curriculum and envs
     curriculum: str = "pickup,place_slice"
