@@ -71,6 +71,8 @@ def main() -> None:
     p.add_argument("--model", default="ours", help="Q-network name")
     p.add_argument("--amp-bf16", default="auto", choices=("auto", "on", "off"),
                    help="the image encoders in bfloat16 inside updates (auto: on with AMX bf16)")
+    p.add_argument("--stage", default="pickup", choices=("pickup", "place_slice"),
+                   help="whose training tasks the envs run (place_slice: the seen place/slice tasks)")
     p.add_argument("--num-envs", type=int, default=train.Args.num_envs, help="parallel envs")
     p.add_argument("--vector", default="async", help="async | sync")
     p.add_argument("--overlap", default="on", choices=("on", "off"),
@@ -93,8 +95,8 @@ def main() -> None:
 def run(opts, runs_dir: str) -> None:
     args = train.Args(
         run_name="bench", runs_dir=runs_dir, model=opts.model, encoder=opts.encoder, amp_bf16=opts.amp_bf16,
-        curriculum="pickup",
-        pickup_steps=opts.steps + opts.learning_starts, num_envs=opts.num_envs, vector=opts.vector, overlap=opts.overlap == "on",
+        curriculum=opts.stage,
+        pickup_steps=opts.steps + opts.learning_starts, place_slice_steps=opts.steps + opts.learning_starts, num_envs=opts.num_envs, vector=opts.vector, overlap=opts.overlap == "on",
         torch_threads=opts.torch_threads, replay_ratio=opts.replay_ratio, update_burst=opts.update_burst, batch_size=opts.batch_size,
         learning_starts=opts.learning_starts, buffer_size=max(20_000, 2 * opts.steps), start_e=opts.epsilon,
         end_e=opts.epsilon, eval_episodes=0, save_every=0, save_replay=False, log_every=10**9, progress=False,
@@ -108,7 +110,7 @@ def run(opts, runs_dir: str) -> None:
     if not rows:
         raise SystemExit("no measurement window with updates: raise --steps")
     med = {k: float(np.median([r[k] for r in rows])) for k in rows[0]}
-    print(f"bench_train: model={opts.model} encoder={opts.encoder} amp_bf16={opts.amp_bf16}->{train.resolve_amp_bf16(opts.amp_bf16)} num_envs={opts.num_envs} vector={opts.vector} overlap={opts.overlap} "
+    print(f"bench_train: stage={opts.stage} model={opts.model} encoder={opts.encoder} amp_bf16={opts.amp_bf16}->{train.resolve_amp_bf16(opts.amp_bf16)} num_envs={opts.num_envs} vector={opts.vector} overlap={opts.overlap} "
           f"torch_threads={opts.torch_threads} replay_ratio={opts.replay_ratio} update_burst={opts.update_burst} "
           f"batch={opts.batch_size} "
           f"epsilon={opts.epsilon} cpus={os.cpu_count()}")

@@ -1,0 +1,186 @@
+"""All five rows of the paper's Table 3 in one command: train every model through the same
+curriculum and budget, evaluate each, and print the table.
+
+    MUJOCO_GL=egl python scripts/table3.py --pickup-steps 350000 --place-slice-steps 600000
+    MUJOCO_GL=egl python scripts/table3.py ... --models ours,rnn --train-arg=--encoder=small
+    MUJOCO_GL=egl python scripts/table3.py ... --dry-run          # the commands, nothing run
+
+Each model trains in its own ``scripts/train.py`` process as ``runs/<prefix>_<model>``, with
+``--curriculum pickup,place_slice`` and the same budgets, seed and extra ``--train-arg`` s, so
+the rows differ only in ``--model``. A rerun of the same command continues where it stopped:
+a run with a checkpoint is resumed (a finished one trains no further), and an evaluation is
+reused while its checkpoint's counters and the evaluation settings are unchanged. Ctrl-C stops the training in
+progress with a save. Each final checkpoint is evaluated by ``scripts/evaluate.py`` (greedy,
+fixed seeds); the table goes to stdout and to ``runs/<prefix>_table3.md``, the per-task results
+to ``runs/<prefix>_<model>/table3_eval.json``. ``--references`` adds the expert and random rows.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from agent.models import MODEL_NAMES  # noqa: E402
+
+ROW_NAMES = {  # the paper's names for the rows
+    "no_cross_modal": "(a) additive, no cross-modal attention",
+    "full": "(b) full Q_int, cross-modal attention",
+    "ours": "(c) ours: additive, cross-modal attention",
+    "rnn": "RNN baseline",
+    "gated_attention": "Gated-Attention baseline",
+}
+COLUMNS = ("seen tasks / seen desc", "seen tasks / unseen desc", "unseen tasks obj-obj", "unseen tasks task-obj",
+           "pickup / seen desc", "pickup / unseen desc")
+
+
+def parse_models(text: str) -> list[str]:
+    models = [m.strip() for m in text.split(",") if m.strip()]
+    bad = [m for m in models if m not in MODEL_NAMES]
+    if not models or bad:
+        raise ValueError(f"--models takes a comma-separated list from {', '.join(MODEL_NAMES)}; got {text!r}")
+    if len(set(models)) != len(models):
+        raise ValueError(f"--models lists a model twice: {text!r}")
+    return models
+
+
+def train_command(args, model: str) -> list[str]:
+    run_dir = Path(args.runs_dir) / f"{args.prefix}_{model}"
+    cmd = [sys.executable, str(ROOT / "scripts" / "train.py"), "--run-name", run_dir.name,
+           "--runs-dir", str(args.runs_dir), "--model", model, "--curriculum", "pickup,place_slice",
+           "--pickup-steps", str(args.pickup_steps), "--place-slice-steps", str(args.place_slice_steps),
+           "--seed", str(args.seed), *args.train_arg]
+    if (run_dir / "checkpoint.pt").exists():
+        cmd.append("--resume")
+    return cmd
+
+
+def run_to_the_end(cmd: list[str]) -> tuple[int, bool]:
+    """Run a training process to its end: (exit status, whether Ctrl-C came). Ctrl-C reaches the
+    child too (one process group), and train.py then saves before it exits, so this keeps waiting
+    instead of killing it the way ``subprocess.run`` would."""
+    proc = subprocess.Popen(cmd, cwd=ROOT)
+    interrupted = False
+    while True:
+        try:
+            return proc.wait(), interrupted
+        except KeyboardInterrupt:
+            interrupted = True
+
+
+def trained_counters(ckpt: Path) -> dict:
+    """What identifies a checkpoint's trained state for reusing its evaluation (a finished run that
+    is resumed saves its file again, unchanged)."""
+    import torch
+
+    counters = torch.load(ckpt, map_location="cpu", weights_only=True)["counters"]
+    return {k: counters[k] for k in ("env_steps", "updates", "episodes", "stage", "stage_steps")}
+
+
+def evaluate(args, label: str, policy_args: list[str], cache: Path, stamp: dict) -> tuple[str, dict]:
+    """evaluate.py's (label, results) for one policy, reused from ``cache`` while ``stamp`` matches."""
+    if cache.exists():
+        try:
+            saved = json.loads(cache.read_text())
+            if saved.get("stamp") == stamp:
+                print(f"table3: {label}: evaluation reused from {cache}", flush=True)
+                return saved["label"], saved["results"]
+        except (json.JSONDecodeError, KeyError, AttributeError):
+            pass  # unreadable: evaluate again
+    out = cache.with_name(cache.name + ".tmp")
+    cmd = [sys.executable, str(ROOT / "scripts" / "evaluate.py"), *policy_args, "--episodes", str(args.episodes),
+           "--seed", str(args.eval_seed), "--max-steps", str(args.eval_max_steps), "--json", str(out)]
+    print("table3: " + " ".join(cmd), flush=True)
+    subprocess.run(cmd, check=True, cwd=ROOT)
+    results = json.loads(out.read_text())
+    (label_in_file,) = results  # one policy per call
+    tmp = cache.with_name(cache.name + ".part")
+    tmp.write_text(json.dumps({"stamp": stamp, "label": label_in_file, "results": results[label_in_file]}, indent=1))
+    os.replace(tmp, cache)
+    out.unlink()
+    return label_in_file, results[label_in_file]
+
+
+def table(rows: list[tuple[str, dict]], args) -> str:
+    lines = [f"Table 3 for kitchen_mj: greedy success, {args.episodes} episodes per task type and column "
+             f"(evaluation seed {args.eval_seed}, at most {args.eval_max_steps} steps); every model trained with --pickup-steps {args.pickup_steps} "
+             f"--place-slice-steps {args.place_slice_steps} --seed {args.seed}"
+             + (f" {' '.join(args.train_arg)}" if args.train_arg else ""), "",
+             "| model | " + " | ".join(COLUMNS) + " |", "|---|" + "---|" * len(COLUMNS)]
+    for label, res in rows:
+        lines.append(f"| {label} | " + " | ".join(f"{res[c]['success']:.2f}" for c in COLUMNS) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--models", default=",".join(MODEL_NAMES), help="comma-separated rows to train and evaluate")
+    ap.add_argument("--pickup-steps", type=int, required=True, help="env steps of every model's pickup stage")
+    ap.add_argument("--place-slice-steps", type=int, required=True, help="env steps of every model's place/slice stage")
+    ap.add_argument("--seed", type=int, default=1, help="training seed, the same for every model")
+    ap.add_argument("--prefix", default="table3", help="runs are named <prefix>_<model>")
+    ap.add_argument("--runs-dir", default="runs")
+    ap.add_argument("--train-arg", action="append", default=[],
+                    help="an extra scripts/train.py argument for every model, e.g. --train-arg=--encoder=small (repeatable)")
+    ap.add_argument("--episodes", type=int, default=10, help="evaluation episodes per task type and column")
+    ap.add_argument("--eval-seed", type=int, default=1234)
+    ap.add_argument("--eval-max-steps", type=int, default=100, help="step limit of an evaluation episode")
+    ap.add_argument("--references", action="store_true", help="also evaluate the expert and random policies")
+    ap.add_argument("--dry-run", action="store_true", help="print the training commands and stop")
+    args = ap.parse_args(argv)
+    try:
+        models = parse_models(args.models)
+    except ValueError as e:
+        ap.error(str(e))
+    for name in ("pickup_steps", "place_slice_steps", "episodes", "eval_max_steps"):
+        if getattr(args, name) < 1:
+            ap.error(f"--{name.replace('_', '-')} must be at least 1, got {getattr(args, name)}")
+    for extra in args.train_arg:
+        if extra.split("=")[0] in ("--model", "--run-name", "--runs-dir", "--curriculum", "--pickup-steps",
+                                   "--place-slice-steps", "--seed", "--resume"):
+            ap.error(f"--train-arg {extra!r}: table3.py sets that option itself")
+
+    if args.dry_run:
+        for model in models:
+            print(" ".join(train_command(args, model)))
+        return 0
+    Path(args.runs_dir).mkdir(parents=True, exist_ok=True)
+    eval_stamp = {"episodes": args.episodes, "seed": args.eval_seed, "max_steps": args.eval_max_steps}
+    rows = []
+    for model in models:
+        cmd = train_command(args, model)
+        print(f"table3: {model}: " + " ".join(cmd), flush=True)
+        returncode, interrupted = run_to_the_end(cmd)
+        if interrupted:
+            print(f"table3: interrupted while training {model}; its run saved a checkpoint. Rerun the same "
+                  "command to continue.", file=sys.stderr)
+            return 130
+        if returncode != 0:
+            print(f"table3: training {model} failed (exit status {returncode}); see its output above",
+                  file=sys.stderr)
+            return 1
+        ckpt = Path(args.runs_dir) / f"{args.prefix}_{model}" / "checkpoint.pt"
+        stamp = {**trained_counters(ckpt), **eval_stamp}
+        label, res = evaluate(args, model, ["--checkpoint", str(ckpt)], ckpt.parent / "table3_eval.json", stamp)
+        steps = label.rsplit(", ", 1)[-1].rstrip(")") if ", " in label else ""
+        rows.append((f"{ROW_NAMES[model]} ({steps})" if steps else ROW_NAMES[model], res))
+    if args.references:
+        for policy in ("expert", "random"):
+            cache = Path(args.runs_dir) / f"{args.prefix}_{policy}_eval.json"
+            label, res = evaluate(args, policy, ["--policy", policy], cache, eval_stamp)
+            rows.append((label, res))
+    text = table(rows, args)
+    out = Path(args.runs_dir) / f"{args.prefix}_table3.md"
+    out.write_text(text)
+    print("\n" + text + f"\n(written to {out})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

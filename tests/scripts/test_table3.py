@@ -1,0 +1,60 @@
+"""scripts/table3.py end to end: two models trained through both curriculum stages with tiny
+budgets, evaluated, tabulated; a rerun trains nothing more and reuses the evaluations."""
+
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import torch
+
+ROOT = Path(__file__).resolve().parents[2]
+TINY = ["--encoder=small", "--buffer-size=2000", "--learning-starts=40", "--batch-size=8", "--max-steps=15",
+        "--log-every=20", "--eval-episodes=0", "--progress=false", "--torch-threads=1", "--num-envs=2"]
+
+
+def table3(*args, runs, timeout=600):
+    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
+    cmd = [sys.executable, "scripts/table3.py", "--runs-dir", str(runs), "--prefix", "t", *args]
+    return subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=timeout)
+
+
+def test_table3_trains_evaluates_and_resumes(tmp_path):
+    args = ["--models", "ours,rnn", "--pickup-steps", "60", "--place-slice-steps", "60", "--episodes", "1",
+            "--eval-max-steps", "4", *[f"--train-arg={a}" for a in TINY]]
+    first = table3(*args, runs=tmp_path)
+    assert first.returncode == 0, first.stdout[-3000:] + first.stderr[-3000:]
+    counters = {}
+    for model in ("ours", "rnn"):
+        ckpt = torch.load(tmp_path / f"t_{model}" / "checkpoint.pt", map_location="cpu", weights_only=True)
+        counters[model] = ckpt["counters"]
+        assert ckpt["config"]["model"] == model and ckpt["config"]["encoder"] == "small"
+        assert counters[model]["stage"] == 1 and counters[model]["env_steps"] >= 120
+        assert (tmp_path / f"t_{model}" / "table3_eval.json").exists()
+    text = (tmp_path / "t_table3.md").read_text()
+    rows = [line for line in text.splitlines() if line.startswith("| (c) ours") or line.startswith("| RNN")]
+    assert len(rows) == 2, text
+    for row in rows:
+        values = [float(v) for v in re.findall(r"\| (\d\.\d\d)", row)]
+        assert len(values) == 6 and all(0.0 <= v <= 1.0 for v in values), row
+    assert "--pickup-steps 60 --place-slice-steps 60" in text
+
+    again = table3(*args, runs=tmp_path)
+    assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
+    assert again.stdout.count("evaluation reused") == 2
+    for model in ("ours", "rnn"):
+        ckpt = torch.load(tmp_path / f"t_{model}" / "checkpoint.pt", map_location="cpu", weights_only=True)
+        assert ckpt["counters"]["env_steps"] == counters[model]["env_steps"]
+    assert (tmp_path / "t_table3.md").read_text() == text
+
+
+def test_table3_refuses_bad_arguments(tmp_path):
+    bad = table3("--models", "ours,foo", "--pickup-steps", "5", "--place-slice-steps", "5", runs=tmp_path)
+    assert bad.returncode == 2 and "from ours, no_cross_modal, full, rnn, gated_attention" in bad.stderr
+    own = table3("--pickup-steps", "5", "--place-slice-steps", "5", "--train-arg=--model=rnn", runs=tmp_path)
+    assert own.returncode == 2 and "sets that option itself" in own.stderr
+    zero = table3("--pickup-steps", "0", "--place-slice-steps", "5", runs=tmp_path)
+    assert zero.returncode == 2 and "--pickup-steps must be at least 1" in zero.stderr
+    dry = table3("--pickup-steps", "5", "--place-slice-steps", "5", "--dry-run", runs=tmp_path)
+    assert dry.returncode == 0 and dry.stdout.count("scripts/train.py") == 5 and not list(tmp_path.iterdir())
