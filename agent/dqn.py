@@ -134,7 +134,9 @@ class DoubleDQN:
     def greedy(self, obs: Mapping[str, torch.Tensor], text: TextEncoding | None = None) -> torch.Tensor:
         """argmax over valid actions of the online net, (B,) int64 (``text``: the online net's
         encoding of ``obs["tokens"]``, if already computed)."""
-        q = self.online(*_inputs(obs), text=text).q
+        return self._argmax_valid(self.online(*_inputs(obs), text=text).q, obs)
+
+    def _argmax_valid(self, q: torch.Tensor, obs: Mapping[str, torch.Tensor]) -> torch.Tensor:
         return q.masked_fill(~valid_actions(obs, self.cfg.num_objects), float("-inf")).argmax(dim=1)
 
     def act(self, obs: Mapping[str, torch.Tensor], epsilon: float, rng: np.random.Generator,
@@ -216,7 +218,7 @@ class DoubleDQN:
                 q_next_online = online(None, nxt["tokens"], nxt["objects"], nxt["subgoals_done"],
                                        features=next_features).q
         with torch.no_grad():
-            a_star = q_next_online.masked_fill(~valid_actions(nxt, self.cfg.num_objects), float("-inf")).argmax(dim=1)
+            a_star = self._argmax_valid(q_next_online, nxt)
             q_next = target(None, nxt["tokens"], nxt["objects"], nxt["subgoals_done"], text=target_text,
                             features=target_features).q
             y = batch["ret"] + batch["discount"] * q_next.gather(1, a_star[:, None]).squeeze(1)

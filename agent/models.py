@@ -199,12 +199,10 @@ def encode_instructions(encoders: list[InstructionEncoder], tokens: torch.Tensor
         grus = [g for enc in encoders for g in ([enc.gru, enc.gru_backward] if bidirectional else [enc.gru])]
         xs = [x for e in embeds for x in ([e, torch.gather(e, 1, idx)] if bidirectional else [e])]
         w = [torch.stack([getattr(g, name) for g in grus]) for name in _GRU_PARAMS]
-        # the stacks of the leading encoders whose weights train; those after need no gradient
-        trained = next((i for i, enc in enumerate(encoders)
-                        if not any(p.requires_grad for p in enc.parameters())), len(encoders))
-        if trained == 0 or any(p.requires_grad for enc in encoders[trained:] for p in enc.parameters()):
-            trained = len(encoders)
-        hs = gru_recurrence(torch.stack(xs), *w, grad_stacks=per_dir * trained).unbind(0)
+        # differentiate up to the last encoder whose weights train (a target net's need no gradient)
+        trains = [any(p.requires_grad for p in enc.parameters()) for enc in encoders]
+        upto = max((i + 1 for i, t in enumerate(trains) if t), default=len(encoders))
+        hs = gru_recurrence(torch.stack(xs), *w, grad_stacks=per_dir * upto).unbind(0)
         states = [(hs[per_dir * i], hs[per_dir * i + 1] if bidirectional else None) for i in range(len(encoders))]
     else:
         states = [(enc.gru(e)[0], enc.gru_backward(torch.gather(e, 1, idx))[0] if bidirectional else None)
@@ -256,7 +254,15 @@ class CrossModalAttention(nn.Module):
         return torch.einsum("bk,bkd->bd", w, self.v(o)), w
 
 
-class AttentionQNet(nn.Module):
+class _EObsFeatures:
+    """``image_features`` of the models whose CNN output is e_obs (the encoder's forward)."""
+
+    def image_features(self, rgb: torch.Tensor, lowp: list[torch.Tensor] | None = None) -> torch.Tensor:
+        """e_obs (B, cnn_features) float32; ``lowp``: low-precision encoder weights (``ConvEncoder.lowp_weights``)."""
+        return self.encoder(rgb) if lowp is None else self.encoder.forward_lowp(rgb, lowp)
+
+
+class AttentionQNet(_EObsFeatures, nn.Module):
     """Attention Q-network: Q(s, a) per Eq. 8 from Q_nav (Eq. 5) and Q_int^add (Eq. 7) or Q_int^full (Eq. 6).
 
     ``additive``: Q_int^add(b, o) = f_int^a(b | e_obs, t_sg, v_sg) + f_int^o(o | t_sg), where
@@ -285,15 +291,11 @@ class AttentionQNet(nn.Module):
         else:
             self.f_int = _mlp(ctx, cfg.hidden, NUM_INTERACTIONS * n)
 
-    def image_features(self, rgb: torch.Tensor, lowp: list[torch.Tensor] | None = None) -> torch.Tensor:
-        """e_obs (B, cnn_features) float32; ``lowp``: low-precision encoder weights (``ConvEncoder.lowp_weights``)."""
-        return self.encoder(rgb) if lowp is None else self.encoder.forward_lowp(rgb, lowp)
-
     def forward(self, rgb, tokens, objects, subgoals_done, text: TextEncoding | None = None,
                 features: torch.Tensor | None = None) -> ModelOutput:
         n = self.cfg.num_objects
         objects = objects.long()
-        e_obs = self.encoder(rgb) if features is None else features
+        e_obs = self.image_features(rgb) if features is None else features
         h, tok_valid, _ = self.text(tokens) if text is None else text
         n_sg = subgoals_done.long().clamp(0, self.cfg.max_subgoals)
         t_sg, w_text = self.subgoal_attention(self.subgoal_embedding(n_sg), h, tok_valid)
@@ -315,7 +317,7 @@ class AttentionQNet(nn.Module):
         return ModelOutput(q, w_text, w_obj)
 
 
-class RNNQNet(nn.Module):
+class RNNQNet(_EObsFeatures, nn.Module):
     """RNN baseline: Q = MLP([e_obs, GRU(instruction), N_sg^e]) with atomic outputs for all 8 + 7N actions.
 
     The instruction has one fixed encoding (the GRU's final state) for the whole
@@ -332,13 +334,9 @@ class RNNQNet(nn.Module):
         self.subgoal_embedding = nn.Embedding(cfg.max_subgoals + 1, d)
         self.head = _mlp(cfg.cnn_features + 2 * d, cfg.hidden, cfg.num_actions)
 
-    def image_features(self, rgb: torch.Tensor, lowp: list[torch.Tensor] | None = None) -> torch.Tensor:
-        """e_obs (B, cnn_features) float32; ``lowp``: low-precision encoder weights (``ConvEncoder.lowp_weights``)."""
-        return self.encoder(rgb) if lowp is None else self.encoder.forward_lowp(rgb, lowp)
-
     def forward(self, rgb, tokens, objects, subgoals_done, text: TextEncoding | None = None,
                 features: torch.Tensor | None = None) -> ModelOutput:
-        e_obs = self.encoder(rgb) if features is None else features
+        e_obs = self.image_features(rgb) if features is None else features
         _, _, instr = self.text(tokens) if text is None else text
         s = self.subgoal_embedding(subgoals_done.long().clamp(0, self.cfg.max_subgoals))
         q = self.head(torch.cat([e_obs, instr, s], dim=1))
@@ -370,7 +368,7 @@ class GatedAttentionQNet(nn.Module):
 
     def forward(self, rgb, tokens, objects, subgoals_done, text: TextEncoding | None = None,
                 features: torch.Tensor | None = None) -> ModelOutput:
-        fmap = self.encoder.conv_map(rgb) if features is None else features
+        fmap = self.image_features(rgb) if features is None else features
         _, _, instr = self.text(tokens) if text is None else text
         gate = torch.sigmoid(self.gate(instr))[:, :, None, None]
         e = self.encoder.project(fmap * gate)

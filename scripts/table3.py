@@ -166,10 +166,10 @@ def main(argv=None) -> int:
                   file=sys.stderr)
             return 1
         ckpt = Path(args.runs_dir) / f"{args.prefix}_{model}" / "checkpoint.pt"
-        stamp = {**trained_counters(ckpt), **eval_stamp}
-        label, res = evaluate(args, model, ["--checkpoint", str(ckpt)], ckpt.parent / "table3_eval.json", stamp)
-        steps = label.rsplit(", ", 1)[-1].rstrip(")") if ", " in label else ""
-        rows.append((f"{ROW_NAMES[model]} ({steps})" if steps else ROW_NAMES[model], res))
+        counters = trained_counters(ckpt)
+        _, res = evaluate(args, model, ["--checkpoint", str(ckpt)], ckpt.parent / "table3_eval.json",
+                          {**counters, **eval_stamp})
+        rows.append((f"{ROW_NAMES[model]} ({counters['env_steps']} env steps)", res))
     if args.references:
         for policy in ("expert", "random"):
             cache = Path(args.runs_dir) / f"{args.prefix}_{policy}_eval.json"
