@@ -15,11 +15,24 @@ The input projections ``x W_ih^T + b_ih`` of all time steps are one matrix produ
 recurrence (ordinary autograd). The gates follow PyTorch's ``nn.GRU`` exactly (``r``, ``z``,
 ``n`` in that order, ``b_hn`` inside the reset gate's product), so its parameters can be used as
 they are; ``tests/agent/test_rnn.py`` checks outputs and gradients against ``nn.GRU``.
+
+The recurrence has two implementations of the same maths: the compiled loops of
+``agent/gru_kernel.c`` (``agent.cgru``; no torch operation per time step, float32 and float64
+on the CPU), and torch operations per step (``_GRURecurrence``), for other dtypes, devices, and
+machines without a C compiler. ``backend=`` or the environment variable ``KITCHEN_MJ_GRU``
+picks one: ``auto`` (the default: compiled where it can be), ``c`` or ``torch``.
 """
 
 from __future__ import annotations
 
+import os
+
 import torch
+from torch.autograd.function import once_differentiable
+
+from agent import cgru
+
+BACKENDS = ("auto", "c", "torch")
 
 
 class _GRURecurrence(torch.autograd.Function):
@@ -88,6 +101,43 @@ class _GRURecurrence(torch.autograd.Function):
         return _pad(dgi, ctx.total), _pad(grad_w, ctx.total), _pad(grad_b, ctx.total), None
 
 
+class _GRUKernel(torch.autograd.Function):
+    """``_GRURecurrence`` through the compiled kernel (``agent.cgru``); same shapes and contract."""
+
+    @staticmethod
+    def forward(ctx, gi: torch.Tensor, w_hh: torch.Tensor, b_hh: torch.Tensor, grad_stacks: int, lib) -> torch.Tensor:
+        save = any(ctx.needs_input_grad)
+        out, gates = cgru.forward(lib, gi, w_hh, b_hh, grad_stacks if save else 0)
+        ctx.lib, ctx.total = lib, gi.shape[0]
+        if save:
+            ctx.save_for_backward(out, gates, w_hh)
+        return out
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, grad_out: torch.Tensor):
+        out, gates, w_hh = ctx.saved_tensors
+        dgi, dw, db = cgru.backward(ctx.lib, grad_out, out, gates, w_hh)
+        return _pad(dgi, ctx.total), _pad(dw, ctx.total), _pad(db, ctx.total), None, None
+
+
+def _kernel(backend: str | None, *tensors: torch.Tensor):
+    """The compiled kernel's library when ``backend`` (or ``KITCHEN_MJ_GRU``) asks for it and it
+    takes these tensors; None for the torch implementation."""
+    source = "backend" if backend is not None else "KITCHEN_MJ_GRU"
+    choice = (backend if backend is not None else os.environ.get("KITCHEN_MJ_GRU", "auto")).strip().lower()
+    if choice not in BACKENDS:
+        raise ValueError(f"{source} must be one of {', '.join(BACKENDS)}; got {choice!r}")
+    if choice == "torch":
+        return None
+    lib = cgru.library() if cgru.supports(*tensors) else None
+    if lib is None and choice == "c":
+        raise RuntimeError(f"{source}=c: the compiled GRU kernel is unavailable for "
+                           f"{', '.join(sorted({f'{t.dtype} on {t.device}' for t in tensors}))} "
+                           "(it takes float32 or float64 CPU tensors and needs a C compiler)")
+    return lib
+
+
 def _pad(grad: torch.Tensor, stacks: int) -> torch.Tensor:
     """Zero gradients for the stacks after the differentiated ones."""
     if grad.shape[0] == stacks:
@@ -96,7 +146,8 @@ def _pad(grad: torch.Tensor, stacks: int) -> torch.Tensor:
 
 
 def gru_recurrence(x: torch.Tensor, w_ih: torch.Tensor, w_hh: torch.Tensor,
-                   b_ih: torch.Tensor, b_hh: torch.Tensor, grad_stacks: int | None = None) -> torch.Tensor:
+                   b_ih: torch.Tensor, b_hh: torch.Tensor, grad_stacks: int | None = None,
+                   backend: str | None = None) -> torch.Tensor:
     """S stacked single-layer GRUs from a zero state.
 
     Args:
@@ -106,6 +157,8 @@ def gru_recurrence(x: torch.Tensor, w_ih: torch.Tensor, w_hh: torch.Tensor,
         b_ih, b_hh: (S, 3D).
         grad_stacks: differentiate only the first this many GRUs (default: all); the others'
             inputs and weights get zero gradients, so it is for stacks that need none.
+        backend: ``auto``, ``c`` or ``torch`` (see the module's docstring); default
+            ``$KITCHEN_MJ_GRU``, else ``auto``.
     Returns:
         (S, B, L, D) hidden states at every step.
     """
@@ -113,5 +166,9 @@ def gru_recurrence(x: torch.Tensor, w_ih: torch.Tensor, w_hh: torch.Tensor,
     grad_stacks = s if grad_stacks is None else int(grad_stacks)
     if not 1 <= grad_stacks <= s:
         raise ValueError(f"grad_stacks must be between 1 and the {s} stacked GRUs, got {grad_stacks}")
+    lib = _kernel(backend, x, w_ih, w_hh, b_ih, b_hh)
     gi = torch.baddbmm(b_ih[:, None, :], x.reshape(s, b * length, e), w_ih.transpose(1, 2))
-    return _GRURecurrence.apply(gi.reshape(s, b, length, -1), w_hh, b_hh, grad_stacks)
+    gi = gi.reshape(s, b, length, -1)
+    if lib is not None:
+        return _GRUKernel.apply(gi, w_hh, b_hh, grad_stacks, lib)
+    return _GRURecurrence.apply(gi, w_hh, b_hh, grad_stacks)

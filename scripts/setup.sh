@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# One-time set-up on a fresh machine (safe to rerun): system GL libraries, a virtual environment
-# in .venv, the CPU build of torch, and this project with its test extras.
+# One-time set-up on a fresh machine (safe to rerun): system GL libraries and a C compiler, a
+# virtual environment in .venv, the CPU build of torch, and this project with its test extras.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -8,6 +8,9 @@ cd "$(dirname "$0")/.."
 need=()
 ldconfig -p | grep -q 'libEGL.so.1' || need+=(libegl1 libegl-mesa0 libgl1-mesa-dri)
 ldconfig -p | grep -q 'libOSMesa.so' || need+=(libosmesa6)
+# a C compiler for the agent's GRU kernel (agent/gru_kernel.c, built on first use; without one
+# the agent falls back to its slower torch implementation)
+command -v cc >/dev/null || command -v gcc >/dev/null || need+=(gcc libc6-dev)
 if [ ${#need[@]} -gt 0 ]; then
   if [ "$(id -u)" = 0 ]; then
     export DEBIAN_FRONTEND=noninteractive

@@ -1,22 +1,36 @@
-"""agent.rnn.gru_recurrence and the instruction encoder that uses it agree with nn.GRU."""
+"""agent.rnn.gru_recurrence (both backends: the compiled kernel of agent/gru_kernel.c and the
+torch implementation) and the instruction encoder that uses it agree with nn.GRU."""
 
 from __future__ import annotations
+
+import warnings
 
 import pytest
 import torch
 from torch import nn
 
+from agent import cgru
 from agent.models import InstructionEncoder
 from agent.rnn import gru_recurrence
 
 PARAMS = ("weight_ih_l0", "weight_hh_l0", "bias_ih_l0", "bias_hh_l0")
+BACKENDS = ("c", "torch")
 
 
-def test_stacked_recurrence_matches_nn_gru_outputs_and_gradients():
+@pytest.fixture(params=BACKENDS)
+def backend(request, monkeypatch):
+    """Each test runs with the compiled kernel and with the torch implementation, picked the way a
+    user picks them (KITCHEN_MJ_GRU), so code that does not pass ``backend=`` is covered too."""
+    monkeypatch.setenv("KITCHEN_MJ_GRU", request.param)
+    return request.param
+
+
+@pytest.mark.parametrize("hidden", [7, 32])  # 32: the kernel's copy for the agent's size
+def test_stacked_recurrence_matches_nn_gru_outputs_and_gradients(backend, hidden):
     torch.manual_seed(0)
-    grus = [nn.GRU(5, 7, batch_first=True).double() for _ in range(3)]
+    grus = [nn.GRU(5, hidden, batch_first=True).double() for _ in range(3)]
     x = torch.randn(3, 4, 6, 5, dtype=torch.float64, requires_grad=True)
-    weights = torch.randn(3, 4, 6, 7, dtype=torch.float64)  # a loss that weights every state
+    weights = torch.randn(3, 4, 6, hidden, dtype=torch.float64)  # a loss that weights every state
 
     ref = torch.stack([g(x[i])[0] for i, g in enumerate(grus)])
     params = [x] + [p for g in grus for p in g.parameters()]
@@ -26,13 +40,13 @@ def test_stacked_recurrence_matches_nn_gru_outputs_and_gradients():
     out = gru_recurrence(x, *stacked)
     grads = torch.autograd.grad((out * weights).sum(), params)
 
-    assert out.shape == (3, 4, 6, 7)
+    assert out.shape == (3, 4, 6, hidden)
     torch.testing.assert_close(out, ref, rtol=0, atol=1e-12)
     for name, g, r in zip(["x"] + [f"gru{i}.{n}" for i in range(3) for n in PARAMS], grads, ref_grads):
         torch.testing.assert_close(g, r, rtol=1e-10, atol=1e-12, msg=f"gradient of {name}")
 
 
-def test_recurrence_passes_gradcheck():
+def test_recurrence_passes_gradcheck(backend):
     torch.manual_seed(1)
     x = torch.randn(2, 3, 4, 2, dtype=torch.float64, requires_grad=True)
     w_ih = torch.randn(2, 9, 2, dtype=torch.float64, requires_grad=True)
@@ -42,7 +56,7 @@ def test_recurrence_passes_gradcheck():
     assert torch.autograd.gradcheck(gru_recurrence, (x, w_ih, w_hh, b_ih, b_hh))
 
 
-def test_recurrence_without_grad_matches_and_saves_nothing():
+def test_recurrence_without_grad_matches_and_saves_nothing(backend):
     torch.manual_seed(2)
     g = nn.GRU(4, 4, batch_first=True)
     x = torch.randn(1, 3, 5, 4)
@@ -54,7 +68,7 @@ def test_recurrence_without_grad_matches_and_saves_nothing():
 
 
 @pytest.mark.parametrize("bidirectional", [False, True])
-def test_instruction_encoder_recurrence_equals_nn_gru_path(bidirectional):
+def test_instruction_encoder_recurrence_equals_nn_gru_path(backend, bidirectional):
     """The CPU path (stacked recurrence) and the nn.GRU path of InstructionEncoder give the same
     states, final states and parameter gradients, with padding and rows of different lengths."""
     torch.manual_seed(3)
@@ -80,7 +94,7 @@ def test_instruction_encoder_recurrence_equals_nn_gru_path(bidirectional):
         torch.testing.assert_close(grads_a[name], grads_b[name], rtol=1e-10, atol=1e-12, msg=name)
 
 
-def test_grad_stacks_differentiates_the_leading_stacks_only():
+def test_grad_stacks_differentiates_the_leading_stacks_only(backend):
     """With grad_stacks=k the first k GRUs get exactly the gradients of a full backward pass and
     the others zeros; the forward pass is unchanged. Out of range is refused."""
     torch.manual_seed(4)
@@ -101,3 +115,67 @@ def test_grad_stacks_differentiates_the_leading_stacks_only():
     for bad in (0, 5):
         with pytest.raises(ValueError, match="grad_stacks must be between 1 and the 4 stacked GRUs"):
             gru_recurrence(x, *w, grad_stacks=bad)
+
+
+@pytest.mark.parametrize("hidden", [7, 32])
+def test_compiled_float32_kernel_matches_nn_gru(hidden):
+    """In float32 the kernel uses its own vectorised exp; outputs and gradients stay within float32
+    rounding of nn.GRU's."""
+    torch.manual_seed(5)
+    grus = [nn.GRU(hidden, hidden, batch_first=True) for _ in range(4)]
+    x = torch.randn(4, 32, 18, hidden, requires_grad=True) * 2
+    weights = torch.randn(4, 32, 18, hidden)
+    ref = torch.stack([g(x[i])[0] for i, g in enumerate(grus)])
+    params = [x] + [p for g in grus for p in g.parameters()]
+    ref_grads = torch.autograd.grad((ref * weights).sum(), params)
+    out = gru_recurrence(x, *[torch.stack([getattr(g, n) for g in grus]) for n in PARAMS], backend="c")
+    grads = torch.autograd.grad((out * weights).sum(), params)
+    torch.testing.assert_close(out, ref, rtol=1e-5, atol=2e-6)
+    for g, r in zip(grads, ref_grads):
+        torch.testing.assert_close(g, r, rtol=1e-4, atol=1e-4)
+
+
+def test_backend_choice_errors_are_clear(monkeypatch):
+    x = torch.randn(1, 2, 3, 4)
+    w = [torch.randn(1, 12, 4), torch.randn(1, 12, 4), torch.randn(1, 12), torch.randn(1, 12)]
+    with pytest.raises(ValueError, match="backend must be one of auto, c, torch; got 'fast'"):
+        gru_recurrence(x, *w, backend="fast")
+    monkeypatch.setenv("KITCHEN_MJ_GRU", "cuda")
+    with pytest.raises(ValueError, match="KITCHEN_MJ_GRU must be one of auto, c, torch; got 'cuda'"):
+        gru_recurrence(x, *w)
+    monkeypatch.setenv("KITCHEN_MJ_GRU", "auto")
+    half = [t.bfloat16() for t in [x, *w]]
+    with pytest.raises(RuntimeError, match="compiled GRU kernel is unavailable for torch.bfloat16 on cpu"):
+        gru_recurrence(*half, backend="c")
+    out = gru_recurrence(*half)  # auto: the torch implementation takes what the kernel does not
+    assert out.dtype == torch.bfloat16 and out.shape == (1, 2, 3, 4)
+
+
+def test_kernel_build_is_cached_and_a_failing_compiler_is_reported(tmp_path):
+    cc = cgru._compiler()
+    assert cc is not None, "the test machine needs a C compiler (setup installs none; Debian has gcc)"
+    first = cgru.build(cc, tmp_path)
+    stamp = first.stat().st_mtime_ns
+    assert cgru.build(cc, tmp_path) == first and first.stat().st_mtime_ns == stamp
+    assert [p.name for p in tmp_path.iterdir()] == [first.name]  # no temporary file left behind
+    with pytest.raises(RuntimeError, match="false failed on .*gru_kernel.c"):
+        cgru.build("false", tmp_path / "other")
+    assert not list((tmp_path / "other").iterdir())
+
+
+def test_without_a_compiler_auto_falls_back_to_torch(monkeypatch, tmp_path):
+    monkeypatch.setattr(cgru, "_state", {})
+    monkeypatch.setenv("PATH", str(tmp_path))
+    monkeypatch.delenv("CC", raising=False)
+    monkeypatch.setenv("KITCHEN_MJ_CACHE", str(tmp_path / "cache"))
+    torch.manual_seed(6)
+    g = nn.GRU(3, 3, batch_first=True)
+    x = torch.randn(1, 2, 4, 3)
+    with pytest.warns(RuntimeWarning, match="compiled GRU kernel is unavailable .no C compiler found"):
+        out = gru_recurrence(x, *[getattr(g, n)[None] for n in PARAMS])
+    torch.testing.assert_close(out[0], g(x[0])[0], rtol=1e-5, atol=1e-6)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # warned once, not on every call
+        gru_recurrence(x, *[getattr(g, n)[None] for n in PARAMS])
+    with pytest.raises(RuntimeError, match="compiled GRU kernel is unavailable"):
+        gru_recurrence(x, *[getattr(g, n)[None] for n in PARAMS], backend="c")
