@@ -185,7 +185,7 @@ class DoubleDQN:
         * The CNN runs on s (with gradients) and on s' (without) apart, and the online heads then
           run once on the rows of s and s' together; only the rows of s enter the loss.
         * With ``amp_bf16`` the CNNs run in bfloat16 from weights cast once per update (online)
-          or once per target copy (target).
+          or once per target copy (target), and s' is converted to bfloat16 once for both nets.
 
         ``tests/agent/test_dqn.py`` checks the loss and its gradients against the update written
         out pass by pass. A network without ``image_features`` takes that written-out path.
@@ -204,8 +204,9 @@ class DoubleDQN:
         lowp = online.encoder.lowp_weights() if self.amp_bf16 else None
         features = online.image_features(obs["rgb"], lowp)
         with torch.no_grad():
-            next_features = online.image_features(nxt["rgb"], lowp)
-            target_features = target.image_features(nxt["rgb"], self.target_lowp())
+            next_rgb = online.encoder.lowp_input(nxt["rgb"]) if self.amp_bf16 else nxt["rgb"]  # converted once
+            next_features = online.image_features(next_rgb, lowp)
+            target_features = target.image_features(next_rgb, self.target_lowp())
         if same:
             both = lambda k: torch.cat([obs[k], nxt[k]])  # noqa: E731
             joint = TextEncoding(*(torch.cat([t, t.detach()]) for t in text))
@@ -248,13 +249,31 @@ class DoubleDQN:
         loss, q = self.loss(batch)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        params = [p for g in self.optimizer.param_groups for p in g["params"]]
-        clip = self.max_grad_norm if self.max_grad_norm > 0 else float("inf")
-        grad_norm = torch.nn.utils.clip_grad_norm_(params, clip, foreach=True)
-        self.optimizer.step()
+        grad_norm = self._clip_and_step()
         self.updates += 1
         self.sync_target()
         return {"td_loss": float(loss.detach()), "q_mean": float(q.mean()), "grad_norm": float(grad_norm)}
+
+    @torch.no_grad()
+    def _clip_and_step(self) -> torch.Tensor:
+        """Clip the gradients to ``max_grad_norm`` by their global norm (as ``clip_grad_norm_``:
+        scaled by max_norm / (norm + 1e-6) where that is below 1) and take the Adam step; returns
+        the norm before clipping. Fused Adam divides the gradients by the factor as it reads them
+        (its ``grad_scale``), which saves a pass over them."""
+        grads = [p.grad for g in self.optimizer.param_groups for p in g["params"] if p.grad is not None]
+        norm = torch.nn.utils.get_total_norm(grads, foreach=True)
+        if 0 < self.max_grad_norm < float("inf") and grads:
+            scale = ((norm + 1e-6) / self.max_grad_norm).clamp_(min=1.0)
+            if self.optimizer.defaults.get("fused"):
+                self.optimizer.grad_scale = scale
+                try:
+                    self.optimizer.step()
+                finally:
+                    del self.optimizer.grad_scale
+                return norm
+            torch._foreach_div_(grads, scale)
+        self.optimizer.step()
+        return norm
 
     @torch.no_grad()
     def sync_target(self, force: bool = False) -> None:

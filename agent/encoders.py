@@ -82,14 +82,25 @@ class ConvEncoder(nn.Module):
     # once per target-net copy, and handed in, which is what autocast would do on every call.
     def lowp_weights(self, dtype: torch.dtype = torch.bfloat16) -> list[torch.Tensor]:
         """The conv and projection weights and biases cast to ``dtype`` (differentiable casts;
-        channels_last kept), in the order ``conv_map_lowp`` and ``forward_lowp`` read them."""
+        channels_last kept), in the order ``conv_map_lowp`` and ``forward_lowp`` read them. The
+        first conv's weight carries the 1/255 of ``preprocess``, so the pixels enter as they are
+        (``lowp_input``: integers to 255 are exact in bfloat16)."""
         params = [t for m in self.conv if isinstance(m, nn.Conv2d) for t in (m.weight, m.bias)]
+        params[0] = params[0] * (1.0 / 255.0)
         return [t.to(dtype) for t in params + [self.fc.weight, self.fc.bias]]
 
+    @staticmethod
+    def lowp_input(rgb: torch.Tensor, dtype: torch.dtype = torch.bfloat16) -> torch.Tensor:
+        """uint8 (B, H, W, 3) -> (B, 3, H, W) of ``dtype``, channels_last, unscaled (0..255): the
+        input of ``conv_map_lowp``, which passes already converted frames through, so that two
+        networks reading the same frames convert them once."""
+        return rgb.permute(0, 3, 1, 2).to(dtype).contiguous(memory_format=torch.channels_last)
+
     def conv_map_lowp(self, rgb: torch.Tensor, weights: list[torch.Tensor]) -> torch.Tensor:
-        """``conv_map`` computed in the dtype of ``weights`` (from ``lowp_weights``); the map keeps it."""
-        x = rgb.permute(0, 3, 1, 2).to(weights[0].dtype).mul_(1.0 / 255.0)
-        x = x.contiguous(memory_format=torch.channels_last)
+        """``conv_map`` computed in the dtype of ``weights`` (from ``lowp_weights``); the map keeps
+        it. ``rgb``: uint8 frames, or ``lowp_input`` of them in that dtype."""
+        x = rgb if rgb.dtype == weights[0].dtype and rgb.dim() == 4 and rgb.shape[1] == 3 \
+            else self.lowp_input(rgb, weights[0].dtype)
         convs = [m for m in self.conv if isinstance(m, nn.Conv2d)]
         for i, conv in enumerate(convs):
             x = torch.relu_(F.conv2d(x, weights[2 * i], weights[2 * i + 1], conv.stride))

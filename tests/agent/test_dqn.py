@@ -61,6 +61,32 @@ def test_update_lowers_td_loss_on_fixed_batch():
     assert learner.updates == 40
 
 
+@pytest.mark.parametrize("max_grad_norm", [1e-3, 1e6, 0.0])  # clipped, not reached, off
+def test_update_clips_by_global_norm_then_takes_the_adam_step(max_grad_norm):
+    """DoubleDQN.update (fused Adam dividing by the clip factor as it reads the gradients) moves
+    every parameter as clip_grad_norm_ followed by a plain Adam step does, and reports the norm
+    before clipping."""
+    learner = _learner(lr=1e-3, max_grad_norm=max_grad_norm)
+    assert learner.optimizer.defaults.get("fused")  # the path under test
+    ref = _learner(lr=1e-3, max_grad_norm=max_grad_norm)
+    ref.optimizer = torch.optim.Adam(ref.online.parameters(), lr=1e-3, eps=1.5e-4, foreach=False)
+    batch = _batch(seed=3)
+    for step in range(3):
+        stats = learner.update(batch)
+        loss, _ = ref.loss(batch)
+        ref.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        params = list(ref.online.parameters())
+        norm = torch.nn.utils.clip_grad_norm_(params, max_grad_norm if max_grad_norm > 0 else float("inf"))
+        ref.optimizer.step()
+        assert stats["grad_norm"] == pytest.approx(float(norm), rel=1e-4)
+        if max_grad_norm == 1e-3:
+            assert float(norm) > 100 * max_grad_norm  # the clip acts
+        for (name, p), q in zip(learner.online.named_parameters(), params):
+            torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-6, msg=f"step {step}: {name}")
+    assert not hasattr(learner.optimizer, "grad_scale")  # not left behind for other steps
+
+
 class _PreferInvalid(nn.Module):
     """The real network, with a huge Q on one interaction whose object is NOT in view."""
 

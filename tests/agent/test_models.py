@@ -235,8 +235,11 @@ def test_low_precision_encoder_equals_autocast_and_trains_the_float32_weights(en
     m = model("ours", encoder)
     with torch.autocast("cpu", dtype=torch.bfloat16):
         want = m.encoder(rgb).float()
-    got = m.encoder.forward_lowp(rgb, m.encoder.lowp_weights())
+    weights = m.encoder.lowp_weights()
+    got = m.encoder.forward_lowp(rgb, weights)
     assert got.dtype == torch.float32 and got.shape == want.shape
+    # frames converted once beforehand (what the update does for s') give the same result
+    assert torch.equal(m.encoder.forward_lowp(m.encoder.lowp_input(rgb), weights), got)
     torch.testing.assert_close(got, want, rtol=2e-2, atol=2e-2)
     torch.testing.assert_close(got, m.encoder(rgb), rtol=5e-2, atol=5e-2)  # and close to float32
     got.sum().backward()
