@@ -16,22 +16,29 @@ from agent.obs import ObsEncoder, to_tensors
 class GreedyPolicy:
     """argmax_a Q(s, a) of the online network over the actions it was trained to consider:
     interactions on objects in view, and, for a run trained with the env's action mask, only
-    what ``info["action_mask"]`` allows."""
+    what ``info["action_mask"]`` allows. With ``epsilon > 0`` it acts as in training: with that
+    probability a uniformly random one of those actions (``seed`` seeds the draws)."""
 
-    def __init__(self, model: torch.nn.Module, config: ModelConfig, meta: Mapping[str, Any] | None = None):
+    def __init__(self, model: torch.nn.Module, config: ModelConfig, meta: Mapping[str, Any] | None = None,
+                 epsilon: float = 0.0, seed: int = 0):
+        if not 0.0 <= epsilon <= 1.0:
+            raise ValueError(f"epsilon must be in [0, 1]; got {epsilon}")
         self.model = model.eval()
         self.config = config
         self.meta = dict(meta or {})
         self.encoder = ObsEncoder()
+        self.epsilon = float(epsilon)
+        self.rng = np.random.default_rng(seed)
         self.last_attention: dict[str, np.ndarray | None] = {}
 
     @classmethod
-    def from_checkpoint(cls, path) -> "GreedyPolicy":
+    def from_checkpoint(cls, path, epsilon: float = 0.0, seed: int = 0) -> "GreedyPolicy":
         data = load_checkpoint(path)
         cfg = ModelConfig(**data["model_config"])
         model = build_model(cfg)
         model.load_state_dict(data["learner"]["online"])
-        return cls(model, cfg, {"path": str(path), "counters": data["counters"], "config": data["config"]})
+        return cls(model, cfg, {"path": str(path), "counters": data["counters"], "config": data["config"]},
+                   epsilon=epsilon, seed=seed)
 
     def reset(self) -> None:
         self.last_attention = {}
@@ -48,4 +55,6 @@ class GreedyPolicy:
             "objects": None if out.object_attention is None else out.object_attention[0].numpy(),
         }
         valid = valid_actions(t, self.config.num_objects)
+        if self.epsilon and self.rng.random() < self.epsilon:
+            return int(self.rng.choice(np.flatnonzero(valid[0].numpy())))
         return int(out.q.masked_fill(~valid, float("-inf"))[0].argmax())

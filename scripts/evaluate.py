@@ -3,11 +3,19 @@
     MUJOCO_GL=egl python scripts/evaluate.py --checkpoint runs/A/checkpoint.pt [--checkpoint runs/B/...]
     MUJOCO_GL=egl python scripts/evaluate.py --policy expert      # the ceiling
     MUJOCO_GL=egl python scripts/evaluate.py --policy random      # the floor
+    MUJOCO_GL=egl python scripts/evaluate.py --checkpoint runs/A/checkpoint.pt --epsilon 0.05 --failures
 
 For each policy: greedy success rate on seen place/slice task types with their training
 descriptions ("seen tasks, seen descriptions") and their held-out ones ("unseen descriptions"),
 and on the unseen task types of the obj-obj and task-obj settings; plus the pickup types with
 training and held-out descriptions. --episodes per task type and column, fixed seeds.
+
+--epsilon E evaluates a checkpoint's policy epsilon-greedily, as it acts in training (a random
+action among those it considers, with probability E). --failures adds a table of how episodes
+ended: success; "repeat", a failure in which the agent came back to a state it had been in (its
+pose and the world): a greedy policy, which acts on what it sees alone, then goes round the same
+loop until the time limit; a time-out without that; and anything else (a physics error). The
+JSON output has these counts for every column.
 """
 
 from __future__ import annotations
@@ -38,8 +46,35 @@ COLUMNS = (
 )
 
 
-def success_rate(make_act, split: str, tag: str, episodes: int, seed: int, max_steps: int) -> tuple[float, list]:
-    per_task = []
+OUTCOMES = ("success", "repeat", "timeout", "other")
+
+
+def run_episode(env, act) -> tuple[str, int]:
+    """One episode; its outcome (one of OUTCOMES) and its length in steps. A state is the agent's
+    pose and the world's changes since reset (what the sim's frame cache keys frames by), which
+    fix everything a policy observes."""
+    ts = env.reset()
+    sim = env.core.sim
+    seen = {(sim.pose, sim.history)}
+    repeated, steps = False, 0
+    while not ts.last():
+        ts = env.step(act(ts.observation, env.last_info))
+        steps += 1
+        state = (sim.pose, sim.history)
+        repeated = repeated or state in seen
+        seen.add(state)
+    info = env.last_info
+    if info["success"]:
+        return "success", steps
+    if repeated:
+        return "repeat", steps
+    return ("timeout" if steps >= env.core.max_steps else "other"), steps
+
+
+def success_rate(make_act, split: str, tag: str, episodes: int, seed: int, max_steps: int) -> tuple[float, list, dict]:
+    """Mean success over the tag's task types (``episodes`` each), per-task success, and the
+    outcome counts of all its episodes."""
+    per_task, outcomes = [], dict.fromkeys(OUTCOMES, 0)
     for t in tasks_mod.TASKS:
         if t.tag != tag:
             continue
@@ -47,17 +82,16 @@ def success_rate(make_act, split: str, tag: str, episodes: int, seed: int, max_s
         act, reset = make_act(env)
         wins = 0
         for _ in range(episodes):
-            ts = env.reset()
             reset()
-            while not ts.last():
-                ts = env.step(act(ts.observation, env.last_info))
-            wins += bool(env.last_info["success"])
+            outcome, _ = run_episode(env, act)
+            outcomes[outcome] += 1
+            wins += outcome == "success"
         per_task.append((t.name, wins / episodes))
         env.close()
-    return float(np.mean([s for _, s in per_task])), per_task
+    return float(np.mean([s for _, s in per_task])), per_task, outcomes
 
 
-def policy_factory(kind: str, checkpoint: str | None, seed: int):
+def policy_factory(kind: str, checkpoint: str | None, seed: int, epsilon: float = 0.0):
     if kind == "expert":
         def make(env):
             e = Expert(env.core)
@@ -71,13 +105,14 @@ def policy_factory(kind: str, checkpoint: str | None, seed: int):
         return make, "random (valid actions)"
     from agent.policy import GreedyPolicy
 
-    policy = GreedyPolicy.from_checkpoint(checkpoint)
+    policy = GreedyPolicy.from_checkpoint(checkpoint, epsilon=epsilon, seed=seed)
     cfg = policy.config
     steps = policy.meta["counters"].get("env_steps", "?")
 
     def make(env):
         return (lambda obs, info: policy.act({**obs, "instruction": str(obs["instruction"])}, info)), policy.reset
-    return make, f"{cfg.name} ({cfg.encoder} encoder, {steps} env steps)"
+    how = f", epsilon {epsilon:g}" if epsilon else ""
+    return make, f"{cfg.name} ({cfg.encoder} encoder, {steps} env steps{how})"
 
 
 def main(argv=None):
@@ -91,7 +126,13 @@ def main(argv=None):
     ap.add_argument("--json", default=None, help="also write the results here")
     ap.add_argument("--tags", default="seen,obj_obj,task_obj,pickup",
                     help="task tags whose columns to evaluate (comma-separated; e.g. pickup)")
+    ap.add_argument("--epsilon", type=float, default=0.0,
+                    help="checkpoint policies act epsilon-greedily (0: greedy, the default)")
+    ap.add_argument("--failures", action="store_true",
+                    help="also print how the episodes ended: success, failed after repeating a state, time-out, other")
     args = ap.parse_args(argv)
+    if not 0.0 <= args.epsilon <= 1.0:
+        ap.error(f"--epsilon must be in [0, 1]; got {args.epsilon}")
     tags = {t.strip() for t in args.tags.split(",") if t.strip()}
     known = {tag for _, _, tag in COLUMNS}
     if not tags or tags - known:
@@ -103,11 +144,11 @@ def main(argv=None):
     results = {}
     t0 = time.time()
     for kind, ckpt in rows:
-        make, label = policy_factory(kind, ckpt, args.seed)
+        make, label = policy_factory(kind, ckpt, args.seed, args.epsilon)
         results[label] = {}
         for col, split, tag in columns:
-            mean, per_task = success_rate(make, split, tag, args.episodes, args.seed, args.max_steps)
-            results[label][col] = {"success": mean, "per_task": dict(per_task)}
+            mean, per_task, outcomes = success_rate(make, split, tag, args.episodes, args.seed, args.max_steps)
+            results[label][col] = {"success": mean, "per_task": dict(per_task), "outcomes": outcomes}
             print(f"  {label}: {col}: {mean:.2f}", file=sys.stderr, flush=True)
     cols = [c for c, _, _ in columns]
     print(f"\nTable 3 for kitchen_mj: task success rates ({args.episodes} episodes per task type and "
@@ -116,6 +157,18 @@ def main(argv=None):
     print("|---|" + "---|" * len(cols))
     for label, r in results.items():
         print(f"| {label} | " + " | ".join(f"{r[c]['success']:.2f}" for c in cols) + " |")
+    if args.failures:
+        print("\nHow the episodes ended (fractions of each column's episodes: success / failed after coming "
+              "back to an earlier state / timed out otherwise / other)\n")
+        print("| model | " + " | ".join(cols) + " |")
+        print("|---|" + "---|" * len(cols))
+        for label, r in results.items():
+            cells = []
+            for c in cols:
+                counts = r[c]["outcomes"]
+                total = sum(counts.values())
+                cells.append(" / ".join(f"{counts[o] / total:.2f}" for o in OUTCOMES))
+            print(f"| {label} | " + " | ".join(cells) + " |")
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=1))
 

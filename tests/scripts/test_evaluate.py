@@ -1,0 +1,92 @@
+"""scripts/evaluate.py's episode outcomes and epsilon-greedy checkpoint policies, on the real env."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from agent.models import ModelConfig, build_model  # noqa: E402
+from agent.policy import GreedyPolicy  # noqa: E402
+from kitchen_mj import NAV_ACTIONS, NUM_OBJECTS, suite  # noqa: E402
+from kitchen_mj.expert import Expert  # noqa: E402
+from kitchen_mj.language import default_vocabulary  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[2]
+_spec = importlib.util.spec_from_file_location("evaluate_script", ROOT / "scripts" / "evaluate.py")
+evaluate = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(evaluate)
+
+TURN_LEFT, TURN_RIGHT = NAV_ACTIONS.index("turn_left"), NAV_ACTIONS.index("turn_right")
+
+
+def test_episode_outcomes_success_repeat_and_timeout():
+    env = suite.load("pickup knife", seed=3, max_steps=4)
+    turns = iter([TURN_LEFT, TURN_RIGHT] * 2)  # back where it started after two steps
+    assert evaluate.run_episode(env, lambda obs, info: next(turns)) == ("repeat", 4)
+    # turning one way for 3 steps reaches 3 new headings (the turn step is under 120 degrees)
+    env = suite.load("pickup knife", seed=3, max_steps=3)
+    assert evaluate.run_episode(env, lambda obs, info: TURN_LEFT) == ("timeout", 3)
+    env = suite.load("pickup knife", seed=3, max_steps=100)
+    env.reset()
+    expert = Expert(env.core)
+    outcome, steps = evaluate.run_episode(env, lambda obs, info: expert.act())
+    assert outcome == "success" and 0 < steps < 100
+
+
+def _policy(epsilon: float, seed: int = 0) -> GreedyPolicy:
+    torch.manual_seed(0)
+    cfg = ModelConfig("ours", num_objects=NUM_OBJECTS, vocab_size=len(default_vocabulary()), encoder="small")
+    return GreedyPolicy(build_model(cfg), cfg, {"config": {"env_mask": True}}, epsilon=epsilon, seed=seed)
+
+
+def _actions(policy: GreedyPolicy, steps: int = 12) -> list[tuple[int, bool]]:
+    env = suite.load("place knife in pot", seed=5, max_steps=steps)
+    ts, out = env.reset(), []
+    while not ts.last():
+        obs = {**ts.observation, "instruction": str(ts.observation["instruction"])}
+        a = policy.act(obs, env.last_info)
+        out.append((a, bool(env.last_info["action_mask"][a]) or a < len(NAV_ACTIONS)))
+        ts = env.step(a)
+    return out
+
+
+def test_epsilon_greedy_checkpoint_policy_acts_within_its_valid_actions_and_is_seeded():
+    greedy = [_actions(_policy(0.0)) for _ in range(2)]
+    assert greedy[0] == greedy[1]
+    random_a, random_b, other = (_actions(_policy(1.0, seed)) for seed in (1, 1, 2))
+    assert random_a == random_b and random_a != other  # seeded draws
+    assert all(ok for _, ok in random_a + other)  # the env's mask and the objects in view
+    assert len({a for a, _ in random_a + other}) > 2
+    with pytest.raises(ValueError, match=r"epsilon must be in \[0, 1\]; got 1.5"):
+        _policy(1.5)
+
+
+def test_evaluate_failures_table_and_json_outcomes(tmp_path):
+    out_json = tmp_path / "res.json"
+    res = subprocess.run(
+        [sys.executable, "scripts/evaluate.py", "--policy", "random", "--policy", "expert", "--episodes", "1",
+         "--max-steps", "20", "--tags", "pickup", "--failures", "--json", str(out_json)],
+        cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert "How the episodes ended" in res.stdout
+    data = json.loads(out_json.read_text())
+    for label, columns in data.items():
+        for col, r in columns.items():
+            assert set(r["outcomes"]) == set(evaluate.OUTCOMES)
+            assert sum(r["outcomes"].values()) == len(r["per_task"])  # one episode per task type
+            assert r["outcomes"]["success"] / len(r["per_task"]) == pytest.approx(r["success"])
+    assert all(r["outcomes"]["success"] == len(r["per_task"]) for r in data["expert (privileged)"].values())
+    bad = subprocess.run([sys.executable, "scripts/evaluate.py", "--policy", "random", "--epsilon", "2"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert bad.returncode != 0 and "--epsilon must be in [0, 1]; got 2.0" in bad.stderr
+    assert np.isfinite([r["success"] for c in data.values() for r in c.values()]).all()
