@@ -99,8 +99,7 @@ class ConvEncoder(nn.Module):
     def conv_map_lowp(self, rgb: torch.Tensor, weights: list[torch.Tensor]) -> torch.Tensor:
         """``conv_map`` computed in the dtype of ``weights`` (from ``lowp_weights``); the map keeps
         it. ``rgb``: uint8 frames, or ``lowp_input`` of them in that dtype."""
-        x = rgb if rgb.dtype == weights[0].dtype and rgb.dim() == 4 and rgb.shape[1] == 3 \
-            else self.lowp_input(rgb, weights[0].dtype)
+        x = self.lowp_input(rgb, weights[0].dtype) if rgb.dtype == torch.uint8 else rgb
         convs = [m for m in self.conv if isinstance(m, nn.Conv2d)]
         for i, conv in enumerate(convs):
             x = torch.relu_(F.conv2d(x, weights[2 * i], weights[2 * i + 1], conv.stride))

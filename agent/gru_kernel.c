@@ -42,123 +42,113 @@ static inline float tanh_f32(float x) { return 2.0f / (1.0f + exp_f32(-2.0f * x)
 static inline double sig_f64(double x) { return 1.0 / (1.0 + exp(-x)); }
 static inline double tanh_f64(double x) { return tanh(x); }
 
-#define DEFINE_GRU(T, SUFFIX)                                                                   \
-static inline __attribute__((always_inline))                                                  \
-int forward_##SUFFIX(int S, int B, int L, const int D, const T *gi, const T *w, const T *bias,  \
-                     T *out, T *gates, int K) {                                            \
-    const int G = 3 * D;                                                                       \
-    T *wt = (T *)malloc(sizeof(T) * (size_t)D * G);  /* W^T of one stack: (D, G) */            \
-    T *gh = (T *)malloc(sizeof(T) * (size_t)B * G);  /* (B, G) */                              \
-    T *h = (T *)calloc((size_t)B * D, sizeof(T));    /* (B, D) */                              \
-    if (!wt || !gh || !h) { free(wt); free(gh); free(h); return 1; }                           \
-    for (int s = 0; s < S; ++s) {                                                              \
-        const T *ws = w + (size_t)s * G * D;                                                   \
-        for (int k = 0; k < G; ++k)                                                            \
-            for (int j = 0; j < D; ++j) wt[(size_t)j * G + k] = ws[(size_t)k * D + j];         \
-        const T *bs = bias + (size_t)s * G;                                                    \
-        memset(h, 0, sizeof(T) * (size_t)B * D);                                               \
-        for (int t = 0; t < L; ++t) {                                                          \
-            for (int b = 0; b < B; ++b) {                                                      \
-                T *ghb = gh + (size_t)b * G;                                                   \
-                const T *restrict hb = h + (size_t)b * D;                                               \
-                for (int k = 0; k < G; ++k) ghb[k] = bs[k];                                    \
-                for (int j = 0; j < D; ++j) {                                                  \
-                    const T hj = hb[j];                                                        \
-                    const T *restrict wr = wt + (size_t)j * G;                                          \
-                    for (int k = 0; k < G; ++k) ghb[k] += wr[k] * hj;                          \
-                }                                                                              \
-            }                                                                                  \
-            for (int b = 0; b < B; ++b) {                                                      \
-                const size_t row = ((size_t)s * B + b) * L + t;                                \
-                const T *restrict g = gi + row * G;                                                     \
-                const T *restrict ghb = gh + (size_t)b * G;                                             \
-                T *restrict hb = h + (size_t)b * D;                                                     \
-                T *restrict o = out + row * D;                                                          \
-                if (s < K) {                                                                   \
-                    T *restrict sv = gates + row * 4 * D;                                               \
-                    for (int j = 0; j < D; ++j) {                                              \
-                        const T r = sig_##SUFFIX(g[j] + ghb[j]);                               \
-                        const T z = sig_##SUFFIX(g[D + j] + ghb[D + j]);                       \
-                        const T ghn = ghb[2 * D + j];                                          \
-                        const T n = tanh_##SUFFIX(g[2 * D + j] + r * ghn);                     \
-                        const T hn = n + z * (hb[j] - n);                                      \
-                        o[j] = hn; hb[j] = hn;                                                 \
-                        sv[j] = r; sv[D + j] = z; sv[2 * D + j] = n; sv[3 * D + j] = ghn;      \
-                    }                                                                          \
-                } else {                                                                       \
-                    for (int j = 0; j < D; ++j) {                                              \
-                        const T r = sig_##SUFFIX(g[j] + ghb[j]);                               \
-                        const T z = sig_##SUFFIX(g[D + j] + ghb[D + j]);                       \
-                        const T n = tanh_##SUFFIX(g[2 * D + j] + r * ghb[2 * D + j]);          \
-                        const T hn = n + z * (hb[j] - n);                                      \
-                        o[j] = hn; hb[j] = hn;                                                 \
-                    }                                                                          \
-                }                                                                              \
-            }                                                                                  \
-        }                                                                                      \
-    }                                                                                          \
-    free(wt); free(gh); free(h);                                                               \
-    return 0;                                                                                  \
-}                                                                                              \
-                                                                                               \
-static inline __attribute__((always_inline))                                                  \
-int backward_##SUFFIX(int K, int B, int L, const int D, const T *grad_out, const T *out,        \
-                      const T *gates, const T *w, T *dgi, T *dw, T *db) {                  \
-    const int G = 3 * D;                                                                       \
-    T *dh = (T *)malloc(sizeof(T) * (size_t)D);                                                \
-    T *dgh = (T *)malloc(sizeof(T) * (size_t)G);                                               \
-    T *nxt = (T *)malloc(sizeof(T) * (size_t)D);                                               \
-    T *zero = (T *)calloc((size_t)D, sizeof(T));                                               \
-    if (!dh || !dgh || !nxt || !zero) { free(dh); free(dgh); free(nxt); free(zero); return 1; }\
-    memset(dw, 0, sizeof(T) * (size_t)K * G * D);                                              \
-    memset(db, 0, sizeof(T) * (size_t)K * G);                                                  \
-    for (int s = 0; s < K; ++s) {                                                              \
-        const T *ws = w + (size_t)s * G * D;                                                   \
-        T *dws = dw + (size_t)s * G * D;                                                       \
-        T *dbs = db + (size_t)s * G;                                                           \
-        for (int b = 0; b < B; ++b) {                                                          \
-            memset(dh, 0, sizeof(T) * D);                                                      \
-            for (int t = L - 1; t >= 0; --t) {                                                 \
-                const size_t row = ((size_t)s * B + b) * L + t;                                \
-                const T *restrict go = grad_out + row * D;                                              \
-                const T *restrict sv = gates + row * 4 * D;                                             \
-                const T *restrict hp = t > 0 ? out + (row - 1) * D : zero;                              \
-                T *restrict dg = dgi + row * G;                                                         \
-                for (int j = 0; j < D; ++j) {                                                  \
-                    const T d = dh[j] + go[j];                                                 \
-                    const T r = sv[j], z = sv[D + j], n = sv[2 * D + j], ghn = sv[3 * D + j];  \
-                    const T dpn = d * ((T)1 - z) * ((T)1 - n * n);                             \
-                    const T dpz = d * (hp[j] - n) * z * ((T)1 - z);                            \
-                    const T dpr = dpn * ghn * r * ((T)1 - r);                                  \
-                    dg[j] = dpr; dg[D + j] = dpz; dg[2 * D + j] = dpn;                         \
-                    dgh[j] = dpr; dgh[D + j] = dpz; dgh[2 * D + j] = dpn * r;                  \
-                    nxt[j] = d * z;                                                            \
-                }                                                                              \
-                for (int k = 0; k < G; ++k) {                                                  \
-                    const T gk = dgh[k];                                                       \
-                    const T *restrict wr = ws + (size_t)k * D;                                          \
-                    T *restrict dwr = dws + (size_t)k * D;                                              \
-                    for (int j = 0; j < D; ++j) { nxt[j] += wr[j] * gk; dwr[j] += gk * hp[j]; }\
-                    dbs[k] += gk;                                                              \
-                }                                                                              \
-                memcpy(dh, nxt, sizeof(T) * D);                                                \
-            }                                                                                  \
-        }                                                                                      \
-    }                                                                                          \
-    free(dh); free(dgh); free(nxt); free(zero);                                                \
-    return 0;                                                                                  \
-} \
-                                                                                               \
-/* D = 32 (the agent's embedding size) gets its own copy with the size known at compile time */ \
-int gru_forward_##SUFFIX(int S, int B, int L, int D, const T *gi, const T *w, const T *bias,   \
-                         T *out, T *gates, int K) {                                            \
-    if (D == 32) return forward_##SUFFIX(S, B, L, 32, gi, w, bias, out, gates, K);             \
-    return forward_##SUFFIX(S, B, L, D, gi, w, bias, out, gates, K);                           \
-}                                                                                              \
-int gru_backward_##SUFFIX(int K, int B, int L, int D, const T *grad_out, const T *out,         \
-                          const T *gates, const T *w, T *dgi, T *dw, T *db) {                  \
-    if (D == 32) return backward_##SUFFIX(K, B, L, 32, grad_out, out, gates, w, dgi, dw, db);  \
-    return backward_##SUFFIX(K, B, L, D, grad_out, out, gates, w, dgi, dw, db);                \
+#define DEFINE_GRU(T, SUFFIX)                                                                        \
+static inline __attribute__((always_inline))                                                         \
+int forward_##SUFFIX(int S, int B, int L, const int D, const T *gi, const T *w, const T *bias,       \
+                     T *out, T *gates, int K) {                                                      \
+    const int G = 3 * D;                                                                             \
+    T *wt = (T *)malloc(sizeof(T) * (size_t)D * G);  /* W^T of one stack: (D, G) */                  \
+    T *gh = (T *)malloc(sizeof(T) * (size_t)B * G);  /* (B, G) */                                    \
+    T *h = (T *)calloc((size_t)B * D, sizeof(T));    /* (B, D) */                                    \
+    if (!wt || !gh || !h) { free(wt); free(gh); free(h); return 1; }                                 \
+    for (int s = 0; s < S; ++s) {                                                                    \
+        const T *ws = w + (size_t)s * G * D;                                                         \
+        for (int k = 0; k < G; ++k)                                                                  \
+            for (int j = 0; j < D; ++j) wt[(size_t)j * G + k] = ws[(size_t)k * D + j];               \
+        const T *bs = bias + (size_t)s * G;                                                          \
+        memset(h, 0, sizeof(T) * (size_t)B * D);                                                     \
+        for (int t = 0; t < L; ++t) {                                                                \
+            for (int b = 0; b < B; ++b) {                                                            \
+                T *ghb = gh + (size_t)b * G;                                                         \
+                const T *restrict hb = h + (size_t)b * D;                                            \
+                for (int k = 0; k < G; ++k) ghb[k] = bs[k];                                          \
+                for (int j = 0; j < D; ++j) {                                                        \
+                    const T hj = hb[j];                                                              \
+                    const T *restrict wr = wt + (size_t)j * G;                                       \
+                    for (int k = 0; k < G; ++k) ghb[k] += wr[k] * hj;                                \
+                }                                                                                    \
+            }                                                                                        \
+            for (int b = 0; b < B; ++b) {                                                            \
+                const size_t row = ((size_t)s * B + b) * L + t;                                      \
+                const T *restrict g = gi + row * G;                                                  \
+                const T *restrict ghb = gh + (size_t)b * G;                                          \
+                T *restrict hb = h + (size_t)b * D;                                                  \
+                T *restrict o = out + row * D;                                                       \
+                T *restrict sv = s < K ? gates + row * 4 * D : NULL; /* unswitched by -O3 */         \
+                for (int j = 0; j < D; ++j) {                                                        \
+                    const T r = sig_##SUFFIX(g[j] + ghb[j]);                                         \
+                    const T z = sig_##SUFFIX(g[D + j] + ghb[D + j]);                                 \
+                    const T ghn = ghb[2 * D + j];                                                    \
+                    const T n = tanh_##SUFFIX(g[2 * D + j] + r * ghn);                               \
+                    const T hn = n + z * (hb[j] - n);                                                \
+                    o[j] = hn; hb[j] = hn;                                                           \
+                    if (sv) { sv[j] = r; sv[D + j] = z; sv[2 * D + j] = n; sv[3 * D + j] = ghn; }    \
+                }                                                                                    \
+            }                                                                                        \
+        }                                                                                            \
+    }                                                                                                \
+    free(wt); free(gh); free(h);                                                                     \
+    return 0;                                                                                        \
+}                                                                                                    \
+                                                                                                     \
+static inline __attribute__((always_inline))                                                         \
+int backward_##SUFFIX(int K, int B, int L, const int D, const T *grad_out, const T *out,             \
+                      const T *gates, const T *w, T *dgi, T *dw, T *db) {                            \
+    const int G = 3 * D;                                                                             \
+    T *dh = (T *)malloc(sizeof(T) * (size_t)D);                                                      \
+    T *dgh = (T *)malloc(sizeof(T) * (size_t)G);                                                     \
+    T *nxt = (T *)malloc(sizeof(T) * (size_t)D);                                                     \
+    T *zero = (T *)calloc((size_t)D, sizeof(T));                                                     \
+    if (!dh || !dgh || !nxt || !zero) { free(dh); free(dgh); free(nxt); free(zero); return 1; }      \
+    memset(dw, 0, sizeof(T) * (size_t)K * G * D);                                                    \
+    memset(db, 0, sizeof(T) * (size_t)K * G);                                                        \
+    for (int s = 0; s < K; ++s) {                                                                    \
+        const T *ws = w + (size_t)s * G * D;                                                         \
+        T *dws = dw + (size_t)s * G * D;                                                             \
+        T *dbs = db + (size_t)s * G;                                                                 \
+        for (int b = 0; b < B; ++b) {                                                                \
+            memset(dh, 0, sizeof(T) * D);                                                            \
+            for (int t = L - 1; t >= 0; --t) {                                                       \
+                const size_t row = ((size_t)s * B + b) * L + t;                                      \
+                const T *restrict go = grad_out + row * D;                                           \
+                const T *restrict sv = gates + row * 4 * D;                                          \
+                const T *restrict hp = t > 0 ? out + (row - 1) * D : zero;                           \
+                T *restrict dg = dgi + row * G;                                                      \
+                for (int j = 0; j < D; ++j) {                                                        \
+                    const T d = dh[j] + go[j];                                                       \
+                    const T r = sv[j], z = sv[D + j], n = sv[2 * D + j], ghn = sv[3 * D + j];        \
+                    const T dpn = d * ((T)1 - z) * ((T)1 - n * n);                                   \
+                    const T dpz = d * (hp[j] - n) * z * ((T)1 - z);                                  \
+                    const T dpr = dpn * ghn * r * ((T)1 - r);                                        \
+                    dg[j] = dpr; dg[D + j] = dpz; dg[2 * D + j] = dpn;                               \
+                    dgh[j] = dpr; dgh[D + j] = dpz; dgh[2 * D + j] = dpn * r;                        \
+                    nxt[j] = d * z;                                                                  \
+                }                                                                                    \
+                for (int k = 0; k < G; ++k) {                                                        \
+                    const T gk = dgh[k];                                                             \
+                    const T *restrict wr = ws + (size_t)k * D;                                       \
+                    T *restrict dwr = dws + (size_t)k * D;                                           \
+                    for (int j = 0; j < D; ++j) { nxt[j] += wr[j] * gk; dwr[j] += gk * hp[j]; }      \
+                    dbs[k] += gk;                                                                    \
+                }                                                                                    \
+                memcpy(dh, nxt, sizeof(T) * D);                                                      \
+            }                                                                                        \
+        }                                                                                            \
+    }                                                                                                \
+    free(dh); free(dgh); free(nxt); free(zero);                                                      \
+    return 0;                                                                                        \
+}                                                                                                    \
+                                                                                                     \
+/* D = 32 (the agent's embedding size) gets its own copy with the size known at compile time */      \
+int gru_forward_##SUFFIX(int S, int B, int L, int D, const T *gi, const T *w, const T *bias,         \
+                         T *out, T *gates, int K) {                                                  \
+    if (D == 32) return forward_##SUFFIX(S, B, L, 32, gi, w, bias, out, gates, K);                   \
+    return forward_##SUFFIX(S, B, L, D, gi, w, bias, out, gates, K);                                 \
+}                                                                                                    \
+int gru_backward_##SUFFIX(int K, int B, int L, int D, const T *grad_out, const T *out,               \
+                          const T *gates, const T *w, T *dgi, T *dw, T *db) {                        \
+    if (D == 32) return backward_##SUFFIX(K, B, L, 32, grad_out, out, gates, w, dgi, dw, db);        \
+    return backward_##SUFFIX(K, B, L, D, grad_out, out, gates, w, dgi, dw, db);                      \
 }
 
 DEFINE_GRU(float, f32)
