@@ -100,7 +100,13 @@ class DoubleDQN:
             float32 master weights cast once per update, the target net's once per copy; the
             features, attention and heads stay float32); faster updates with the Nature CNN on
             CPUs with AMX bf16 (``scripts/bench_update.py``). Acting stays float32.
+        average_horizon: keep ``averaged``, an exponential moving average of the online net's
+            weights over about this many updates, for evaluation (0: none). It is refreshed every
+            ``AVERAGE_EVERY`` updates, moving ``AVERAGE_EVERY / average_horizon`` of the way to the
+            online weights. Acting in training and the TD target never read it.
     """
+
+    AVERAGE_EVERY = 4
 
     def __init__(
         self,
@@ -112,9 +118,14 @@ class DoubleDQN:
         tau: float = 1.0,
         device: torch.device | str = "cpu",
         amp_bf16: bool = False,
+        average_horizon: int = 0,
     ):
         if not 0.0 < tau <= 1.0:
             raise ValueError(f"tau must be in (0, 1], got {tau}")
+        if isinstance(average_horizon, bool) or not isinstance(average_horizon, int) or not (
+                average_horizon == 0 or average_horizon >= self.AVERAGE_EVERY):
+            raise ValueError(f"average_horizon must be 0 (no average) or an integer number of updates "
+                             f">= {self.AVERAGE_EVERY}; got {average_horizon!r}")
         self.cfg = cfg
         self.device = torch.device(device)
         self.max_grad_norm = float(max_grad_norm)
@@ -128,24 +139,38 @@ class DoubleDQN:
         self._target_lowp: list[torch.Tensor] | None = None  # bf16 target encoder weights, per copy
         self.optimizer = make_adam(self.online.parameters(), lr=lr, eps=adam_eps)
         self.updates = 0
+        self.average_horizon = average_horizon
+        self.averaged: nn.Module | None = None
+        if average_horizon:
+            self.averaged = build_model(cfg).to(self.device, memory_format=torch.channels_last)
+            self.averaged.load_state_dict(self.online.state_dict())
+            self.averaged.requires_grad_(False)
 
     # ----------------------------------------------------------------- acting
     @torch.no_grad()
-    def greedy(self, obs: Mapping[str, torch.Tensor], text: TextEncoding | None = None) -> torch.Tensor:
-        """argmax over valid actions of the online net, (B,) int64 (``text``: the online net's
-        encoding of ``obs["tokens"]``, if already computed)."""
-        return self._argmax_valid(self.online(*_inputs(obs), text=text).q, obs)
+    def greedy(self, obs: Mapping[str, torch.Tensor], text: TextEncoding | None = None,
+               averaged: bool = False) -> torch.Tensor:
+        """argmax over valid actions of the online net (``averaged``: of the averaged weights),
+        (B,) int64 (``text``: that net's encoding of ``obs["tokens"]``, if already computed)."""
+        return self._argmax_valid(self._net(averaged)(*_inputs(obs), text=text).q, obs)
+
+    def _net(self, averaged: bool) -> nn.Module:
+        if not averaged:
+            return self.online
+        if self.averaged is None:
+            raise ValueError("this learner keeps no averaged weights (average_horizon=0)")
+        return self.averaged
 
     def _argmax_valid(self, q: torch.Tensor, obs: Mapping[str, torch.Tensor]) -> torch.Tensor:
         return q.masked_fill(~valid_actions(obs, self.cfg.num_objects), float("-inf")).argmax(dim=1)
 
     def act(self, obs: Mapping[str, torch.Tensor], epsilon: float, rng: np.random.Generator,
-            explore_mask: np.ndarray | None = None) -> np.ndarray:
+            explore_mask: np.ndarray | None = None, averaged: bool = False) -> np.ndarray:
         """Epsilon-greedy over valid actions: with probability ``epsilon`` a uniformly random
         valid action (navigation, or an interaction on a present object), else greedy. The
         network only runs for the rows that act greedily. ``explore_mask`` (bool (B, A), e.g.
         the env's ``info["action_mask"]``) narrows the random choice further where it leaves
-        any action."""
+        any action. ``averaged``: the greedy choice is the averaged weights' (for evaluation)."""
         objects = obs["objects"]
         batch = objects.shape[0]
         explore = rng.random(batch) < epsilon
@@ -160,7 +185,7 @@ class DoubleDQN:
         if not explore.all():
             rows = np.flatnonzero(~explore)
             sub = obs if len(rows) == batch else {k: v[torch.as_tensor(rows, device=v.device)] for k, v in obs.items()}
-            actions[rows] = self.greedy(sub).cpu().numpy()
+            actions[rows] = self.greedy(sub, averaged=averaged).cpu().numpy()
         return actions
 
     # --------------------------------------------------------------- learning
@@ -252,6 +277,7 @@ class DoubleDQN:
         grad_norm = self._clip_and_step()
         self.updates += 1
         self.sync_target()
+        self.update_average()
         return {"td_loss": float(loss.detach()), "q_mean": float(q.mean()), "grad_norm": float(grad_norm)}
 
     @torch.no_grad()
@@ -288,21 +314,39 @@ class DoubleDQN:
         for bt, bo in zip(self.target.buffers(), self.online.buffers()):
             bt.copy_(bo)
 
+    @torch.no_grad()
+    def update_average(self) -> None:
+        """Move the averaged weights ``AVERAGE_EVERY / average_horizon`` of the way to the online
+        ones, every ``AVERAGE_EVERY`` updates (a no-op without an average)."""
+        if self.averaged is None or self.updates % self.AVERAGE_EVERY:
+            return
+        rate = self.AVERAGE_EVERY / self.average_horizon
+        torch._foreach_lerp_(list(self.averaged.parameters()), list(self.online.parameters()), rate)
+        for ba, bo in zip(self.averaged.buffers(), self.online.buffers()):
+            ba.copy_(bo)
+
     # ------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict[str, Any]:
-        return {
+        state = {
             "online": self.online.state_dict(),
             "target": self.target.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             "updates": self.updates,
         }
+        if self.averaged is not None:
+            state["averaged"] = self.averaged.state_dict()
+        return state
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        """Restore a ``state_dict``. A learner with an average restores it from the state, or,
+        where the state has none (saved without one), starts it from the loaded online weights."""
         self.online.load_state_dict(state["online"])
         self.target.load_state_dict(state["target"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.updates = int(state["updates"])
         self._target_lowp = None
+        if self.averaged is not None:
+            self.averaged.load_state_dict(state.get("averaged", state["online"]))
 
 
 def batch_to_torch(batch: Mapping[str, Any], device: torch.device | str = "cpu") -> dict[str, Any]:

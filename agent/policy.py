@@ -13,6 +13,9 @@ from agent.models import ModelConfig, build_model
 from agent.obs import ObsEncoder, to_tensors
 
 
+WEIGHTS = ("online", "averaged")  # the learner's networks a policy can be loaded from
+
+
 class GreedyPolicy:
     """argmax_a Q(s, a) of the online network over the actions it was trained to consider:
     interactions on objects in view, and, for a run trained with the env's action mask, only
@@ -32,13 +35,21 @@ class GreedyPolicy:
         self.last_attention: dict[str, np.ndarray | None] = {}
 
     @classmethod
-    def from_checkpoint(cls, path, epsilon: float = 0.0, seed: int = 0) -> "GreedyPolicy":
+    def from_checkpoint(cls, path, epsilon: float = 0.0, seed: int = 0, weights: str = "online") -> "GreedyPolicy":
+        """The policy of a training checkpoint. ``weights``: ``online`` (the learner's online
+        net) or ``averaged`` (the moving average of its weights that a run with
+        ``--average-horizon`` keeps)."""
+        if weights not in WEIGHTS:
+            raise ValueError(f"weights must be one of {', '.join(WEIGHTS)}; got {weights!r}")
         data = load_checkpoint(path)
+        if weights not in data["learner"]:
+            raise ValueError(f"checkpoint {path} has no {weights} weights (the run kept no average: "
+                             f"train with --average-horizon N); it has: online")
         cfg = ModelConfig(**data["model_config"])
         model = build_model(cfg)
-        model.load_state_dict(data["learner"]["online"])
-        return cls(model, cfg, {"path": str(path), "counters": data["counters"], "config": data["config"]},
-                   epsilon=epsilon, seed=seed)
+        model.load_state_dict(data["learner"][weights])
+        return cls(model, cfg, {"path": str(path), "counters": data["counters"], "config": data["config"],
+                                "weights": weights}, epsilon=epsilon, seed=seed)
 
     def reset(self) -> None:
         self.last_attention = {}

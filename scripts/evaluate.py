@@ -4,11 +4,15 @@
     MUJOCO_GL=egl python scripts/evaluate.py --policy expert      # the ceiling
     MUJOCO_GL=egl python scripts/evaluate.py --policy random      # the floor
     MUJOCO_GL=egl python scripts/evaluate.py --checkpoint runs/A/checkpoint.pt --epsilon 0.05 --failures
+    MUJOCO_GL=egl python scripts/evaluate.py --checkpoint runs/A/checkpoint.pt --weights online,averaged
 
 For each policy: greedy success rate on seen place/slice task types with their training
 descriptions ("seen tasks, seen descriptions") and their held-out ones ("unseen descriptions"),
 and on the unseen task types of the obj-obj and task-obj settings; plus the pickup types with
 training and held-out descriptions. --episodes per task type and column, fixed seeds.
+
+--weights averaged evaluates the moving average of the online weights that a run trained with
+--average-horizon keeps (--weights online,averaged: both, as two rows).
 
 --epsilon E evaluates a checkpoint's policy epsilon-greedily, as it acts in training (a random
 action among those it considers, with probability E). --failures adds a table of how episodes
@@ -91,7 +95,7 @@ def success_rate(make_act, split: str, tag: str, episodes: int, seed: int, max_s
     return float(np.mean([s for _, s in per_task])), per_task, outcomes
 
 
-def policy_factory(kind: str, checkpoint: str | None, seed: int, epsilon: float = 0.0):
+def policy_factory(kind: str, checkpoint: str | None, seed: int, epsilon: float = 0.0, weights: str = "online"):
     if kind == "expert":
         def make(env):
             e = Expert(env.core)
@@ -105,13 +109,13 @@ def policy_factory(kind: str, checkpoint: str | None, seed: int, epsilon: float 
         return make, "random (valid actions)"
     from agent.policy import GreedyPolicy
 
-    policy = GreedyPolicy.from_checkpoint(checkpoint, epsilon=epsilon, seed=seed)
+    policy = GreedyPolicy.from_checkpoint(checkpoint, epsilon=epsilon, seed=seed, weights=weights)
     cfg = policy.config
     steps = policy.meta["counters"].get("env_steps", "?")
 
     def make(env):
         return (lambda obs, info: policy.act({**obs, "instruction": str(obs["instruction"])}, info)), policy.reset
-    how = f", epsilon {epsilon:g}" if epsilon else ""
+    how = (f", epsilon {epsilon:g}" if epsilon else "") + (f", {weights} weights" if weights != "online" else "")
     return make, f"{cfg.name} ({cfg.encoder} encoder, {steps} env steps{how})"
 
 
@@ -128,6 +132,9 @@ def main(argv=None):
                     help="task tags whose columns to evaluate (comma-separated; e.g. pickup)")
     ap.add_argument("--epsilon", type=float, default=0.0,
                     help="checkpoint policies act epsilon-greedily (0: greedy, the default)")
+    ap.add_argument("--weights", default="online",
+                    help="which weights of each checkpoint act, comma-separated rows: online (the learner's "
+                         "online net) | averaged (the moving average a run with --average-horizon keeps)")
     ap.add_argument("--failures", action="store_true",
                     help="also print how the episodes ended: success, failed after repeating a state, time-out, other")
     args = ap.parse_args(argv)
@@ -138,13 +145,21 @@ def main(argv=None):
     if not tags or tags - known:
         ap.error(f"--tags takes tags from {', '.join(sorted(known))}; got {args.tags!r}")
     columns = [c for c in COLUMNS if c[2] in tags]
-    rows = [("checkpoint", c) for c in args.checkpoint] + [(p, None) for p in args.policy]
+    from agent.policy import WEIGHTS
+
+    weights = [w.strip() for w in args.weights.split(",") if w.strip()]
+    if not weights or set(weights) - set(WEIGHTS):
+        ap.error(f"--weights takes {' and '.join(WEIGHTS)}; got {args.weights!r}")
+    rows = [("checkpoint", c, w) for c in args.checkpoint for w in weights] + [(p, None, "online") for p in args.policy]
     if not rows:
         ap.error("give at least one --checkpoint or --policy")
     results = {}
     t0 = time.time()
-    for kind, ckpt in rows:
-        make, label = policy_factory(kind, ckpt, args.seed, args.epsilon)
+    for kind, ckpt, w in rows:
+        try:
+            make, label = policy_factory(kind, ckpt, args.seed, args.epsilon, w)
+        except ValueError as e:  # e.g. --weights averaged for a run that kept no average
+            ap.error(str(e))
         results[label] = {}
         for col, split, tag in columns:
             mean, per_task, outcomes = success_rate(make, split, tag, args.episodes, args.seed, args.max_steps)

@@ -125,6 +125,8 @@ class Args:
     """target update: 1.0 hard copies every target_update_period updates; < 1 Polyak averaging every update"""
     max_grad_norm: float = 10.0
     """global gradient-norm clip (0 disables)"""
+    average_horizon: int = 0
+    """also keep a moving average of the online weights over about this many updates (0: none), saved in checkpoints and evaluated beside the online net (eval_averaged/...; scripts/evaluate.py --weights averaged); acting and targets never use it"""
     start_e: float = 1.0
     """epsilon at the start of the first stage"""
     finetune_start_e: float = 0.5
@@ -229,6 +231,9 @@ def check_args(args: Args) -> list[str]:
         raise SystemExit(f"--word-dropout must be in [0, 1), got {args.word_dropout}")
     if args.update_burst < 1:
         raise SystemExit(f"--update-burst must be >= 1, got {args.update_burst}")
+    if args.average_horizon != 0 and args.average_horizon < DoubleDQN.AVERAGE_EVERY:
+        raise SystemExit(f"--average-horizon must be 0 (no average) or at least {DoubleDQN.AVERAGE_EVERY} "
+                         f"updates, got {args.average_horizon}")
     if args.vector not in ("async", "sync"):
         raise SystemExit(f"--vector must be async or sync, got {args.vector!r}")
     return stages
@@ -297,15 +302,17 @@ def with_mask(obs_b: dict, info: dict, use: bool) -> dict:
 
 
 def evaluate(learner: DoubleDQN, encoder: ObsEncoder, env: gym.Env, episodes: int, epsilon: float, seed: int,
-             stop=lambda: False, use_mask: bool = True) -> dict[str, float]:
-    """Success rate and mean return of the (epsilon-)greedy policy over fixed-seed episodes."""
+             stop=lambda: False, use_mask: bool = True, averaged: bool = False) -> dict[str, float]:
+    """Success rate and mean return of the (epsilon-)greedy policy over fixed-seed episodes
+    (``averaged``: of the learner's averaged weights)."""
     rng = np.random.default_rng(seed)
     successes, returns = [], []
     for ep in range(episodes):
         obs, info = env.reset(seed=seed + ep)
         done, ret = False, 0.0
         while not done and not stop():
-            action = learner.act(to_tensors(with_mask(encoder(obs), info, use_mask), learner.device), epsilon, rng)[0]
+            action = learner.act(to_tensors(with_mask(encoder(obs), info, use_mask), learner.device), epsilon, rng,
+                                 averaged=averaged)[0]
             obs, reward, terminated, truncated, info = env.step(int(action))
             ret += float(reward)
             done = terminated or truncated
@@ -420,7 +427,7 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
                             encoder=args.encoder, text_encoder=args.text_encoder)
     learner = DoubleDQN(model_cfg, lr=args.learning_rate, adam_eps=args.adam_eps, max_grad_norm=args.max_grad_norm,
                         target_update_period=args.target_update_period, tau=args.tau, device=device,
-                        amp_bf16=resolve_amp_bf16(args.amp_bf16, device))
+                        amp_bf16=resolve_amp_bf16(args.amp_bf16, device), average_horizon=args.average_horizon)
     rb = ReplayBuffer(args.buffer_size, args.num_envs, max_objects=kitchen_mj.MAX_VISIBLE,
                       max_tokens=language.MAX_TOKENS, n_step=args.n_step, gamma=args.gamma,
                       num_actions=kitchen_mj.NUM_ACTIONS if args.env_mask else 0)
@@ -520,14 +527,16 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
             for split in eval_splits(args, stage):
                 if split not in eval_envs:
                     eval_envs[split] = _env_thunk(split, stage, args.max_steps, False)
-                res = evaluate(learner, encoder, eval_envs[split], args.eval_episodes, args.eval_epsilon,
-                               seed=10_000_019 + 1000 * counters["stage"], stop=lambda: interrupted,
-                               use_mask=args.env_mask)
-                if res["episodes"] < args.eval_episodes:
-                    return
-                eval_results[f"{stage}/{split}"] = res["success_rate"]
-                logger.scalar(f"eval/{split}/success_rate", res["success_rate"], counters["env_steps"])
-                logger.scalar(f"eval/{split}/episode_return", res["episode_return"], counters["env_steps"])
+                for averaged in (False, True) if learner.averaged is not None else (False,):
+                    res = evaluate(learner, encoder, eval_envs[split], args.eval_episodes, args.eval_epsilon,
+                                   seed=10_000_019 + 1000 * counters["stage"], stop=lambda: interrupted,
+                                   use_mask=args.env_mask, averaged=averaged)
+                    if res["episodes"] < args.eval_episodes:
+                        return
+                    kind = "eval_averaged" if averaged else "eval"
+                    eval_results[f"{stage}/{split}" + ("/averaged" if averaged else "")] = res["success_rate"]
+                    logger.scalar(f"{kind}/{split}/success_rate", res["success_rate"], counters["env_steps"])
+                    logger.scalar(f"{kind}/{split}/episode_return", res["episode_return"], counters["env_steps"])
             logger.flush()
 
         while counters["stage_steps"] < budget and not interrupted:
