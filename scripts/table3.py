@@ -13,6 +13,8 @@ reused while its checkpoint's counters and the evaluation settings are unchanged
 progress with a save. Each final checkpoint is evaluated by ``scripts/evaluate.py`` (greedy,
 fixed seeds); the table goes to stdout and to ``runs/<prefix>_table3.md``, the per-task results
 to ``runs/<prefix>_<model>/table3_eval.json``. ``--references`` adds the expert and random rows.
+``--weights online,averaged`` gives each model a second row, of the moving average of its online
+weights (train.py's ``--average-horizon``; ``table3_eval_averaged.json``).
 """
 
 from __future__ import annotations
@@ -59,6 +61,30 @@ def train_command(args, model: str) -> list[str]:
     if (run_dir / "checkpoint.pt").exists():
         cmd.append("--resume")
     return cmd
+
+
+def train_default(field: str):
+    """A default of scripts/train.py's Args."""
+    import dataclasses
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("train_defaults", ROOT / "scripts" / "train.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses resolve string annotations through sys.modules
+    spec.loader.exec_module(module)
+    return {f.name: f.default for f in dataclasses.fields(module.Args)}[field]
+
+
+def averaging(train_args: list[str]) -> bool:
+    """Whether train.py, given these extra arguments, keeps a moving average of the weights (the
+    last --average-horizon wins, as in argparse; without one, train.py's default)."""
+    horizon = str(train_default("average_horizon"))
+    for i, arg in enumerate(train_args):
+        if arg.startswith("--average-horizon="):
+            horizon = arg.split("=", 1)[1]
+        elif arg == "--average-horizon" and i + 1 < len(train_args):
+            horizon = train_args[i + 1]
+    return horizon.strip() not in ("0", "")
 
 
 def run_to_the_end(cmd: list[str]) -> tuple[int, bool]:
@@ -131,6 +157,9 @@ def main(argv=None) -> int:
     ap.add_argument("--episodes", type=int, default=10, help="evaluation episodes per task type and column")
     ap.add_argument("--eval-seed", type=int, default=1234)
     ap.add_argument("--eval-max-steps", type=int, default=100, help="step limit of an evaluation episode")
+    ap.add_argument("--weights", default="online",
+                    help="which weights of each model to evaluate, comma-separated, a row each: online | averaged "
+                         "(the moving average kept with train.py's --average-horizon)")
     ap.add_argument("--references", action="store_true", help="also evaluate the expert and random policies")
     ap.add_argument("--dry-run", action="store_true", help="print the training commands and stop")
     args = ap.parse_args(argv)
@@ -145,6 +174,14 @@ def main(argv=None) -> int:
         if extra.split("=")[0] in ("--model", "--run-name", "--runs-dir", "--curriculum", "--pickup-steps",
                                    "--place-slice-steps", "--seed", "--resume"):
             ap.error(f"--train-arg {extra!r}: table3.py sets that option itself")
+
+    from agent.policy import WEIGHTS
+
+    weights = [w.strip() for w in args.weights.split(",") if w.strip()]
+    if not weights or set(weights) - set(WEIGHTS) or len(set(weights)) != len(weights):
+        ap.error(f"--weights takes online and averaged (comma-separated, each once); got {args.weights!r}")
+    if "averaged" in weights and not averaging(args.train_arg):
+        ap.error("--weights averaged needs runs that keep an average: add --train-arg=--average-horizon=N (N >= 4)")
 
     if args.dry_run:
         for model in models:
@@ -167,9 +204,12 @@ def main(argv=None) -> int:
             return 1
         ckpt = Path(args.runs_dir) / f"{args.prefix}_{model}" / "checkpoint.pt"
         counters = trained_counters(ckpt)
-        _, res = evaluate(args, model, ["--checkpoint", str(ckpt)], ckpt.parent / "table3_eval.json",
-                          {**counters, **eval_stamp})
-        rows.append((f"{ROW_NAMES[model]} ({counters['env_steps']} env steps)", res))
+        for w in weights:
+            cache = ckpt.parent / ("table3_eval.json" if w == "online" else f"table3_eval_{w}.json")
+            _, res = evaluate(args, model, ["--checkpoint", str(ckpt), "--weights", w], cache,
+                              {**counters, **eval_stamp})
+            rows.append((f"{ROW_NAMES[model]} ({counters['env_steps']} env steps"
+                         + ("" if w == "online" else f", {w} weights") + ")", res))
     if args.references:
         for policy in ("expert", "random"):
             cache = Path(args.runs_dir) / f"{args.prefix}_{policy}_eval.json"

@@ -296,3 +296,59 @@ def test_amp_loss_is_close_to_the_float32_loss(name):
     loss, _ = learner.loss(batch)
     want = _reference_loss(learner, batch)
     torch.testing.assert_close(loss, want, rtol=0.05, atol=1e-3)
+
+
+def test_averaged_weights_move_towards_the_online_net_every_few_updates_and_never_train_it():
+    """With average_horizon H, every AVERAGE_EVERY = k updates the averaged weights move k/H of
+    the way to the online weights (checked against the formula after every update); the online
+    net trains exactly as without an average; greedy(averaged=True) is the averaged net's argmax."""
+    horizon, k = 16, DoubleDQN.AVERAGE_EVERY
+    learner = _learner(lr=1e-3, average_horizon=horizon)
+    plain = _learner(lr=1e-3)
+    expected = [p.detach().clone() for p in learner.online.parameters()]
+    batch = _batch(seed=4)
+    for step in range(1, 3 * k + 2):
+        learner.update(batch)
+        plain.update(batch)
+        if step % k == 0:
+            expected = [e + (k / horizon) * (p.detach() - e) for e, p in zip(expected, learner.online.parameters())]
+        for e, a in zip(expected, learner.averaged.parameters()):
+            torch.testing.assert_close(a, e, rtol=1e-5, atol=1e-7)
+    for a, b in zip(learner.online.parameters(), plain.online.parameters()):
+        assert torch.equal(a, b)  # the average is never read by the update
+    moved = [not torch.equal(a, o) for a, o in zip(learner.averaged.parameters(), learner.online.parameters())]
+    assert all(moved) and not any(p.requires_grad for p in learner.averaged.parameters())
+
+    obs = _batch(64, seed=5)["obs"]
+    with torch.no_grad():
+        own = learner._argmax_valid(learner.averaged(obs["rgb"], obs["tokens"], obs["objects"],
+                                                     obs["subgoals_done"]).q, obs)
+    assert torch.equal(learner.greedy(obs, averaged=True), own)
+    assert not torch.equal(learner.greedy(obs, averaged=True), learner.greedy(obs))  # it is another net
+    with pytest.raises(ValueError, match="keeps no averaged weights"):
+        plain.greedy(obs, averaged=True)
+
+
+def test_averaged_weights_are_saved_and_restored_or_started_from_the_online_net():
+    learner = _learner(lr=1e-3, average_horizon=8)
+    for _ in range(8):
+        learner.update(_batch(seed=6))
+    state = learner.state_dict()
+    assert set(state) == {"online", "target", "optimizer", "updates", "averaged"}
+    restored = _learner(lr=1e-3, average_horizon=8)
+    restored.load_state_dict(state)
+    for a, b in zip(restored.averaged.state_dict().values(), learner.averaged.state_dict().values()):
+        assert torch.equal(a, b)
+    # A state saved without an average (an older run) starts the average from its online weights.
+    older = {k: v for k, v in state.items() if k != "averaged"}
+    started = _learner(lr=1e-3, average_horizon=8)
+    started.load_state_dict(older)
+    for a, b in zip(started.averaged.state_dict().values(), learner.online.state_dict().values()):
+        assert torch.equal(a, b)
+    assert "averaged" not in _learner().state_dict()
+
+
+@pytest.mark.parametrize("bad", [-1, 2, 2.5, True, "100"])
+def test_bad_average_horizon_refused(bad):
+    with pytest.raises(ValueError, match=r"average_horizon must be 0 \(no average\) or an integer number of updates >= 4"):
+        _learner(average_horizon=bad)

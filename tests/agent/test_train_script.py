@@ -67,7 +67,7 @@ def test_train_curriculum_then_resume(tmp_path):
     runs = str(tmp_path)
     first = _run(["--run-name", "tiny", "--runs-dir", runs, "--num-envs", "2", "--vector", "async",
                   "--curriculum", "pickup,place_slice", "--pickup-steps", "120", "--place-slice-steps", "60",
-                  "--save-every", "100", "--n-step", "2", "--text-encoder", "bigru", *TINY])
+                  "--save-every", "100", "--n-step", "2", "--text-encoder", "bigru", "--average-horizon", "8", *TINY])
     run = tmp_path / "tiny"
     assert (run / "checkpoint.pt").is_file() and (run / "checkpoint.pt.prev").is_file()
     assert (run / "replay.npz").is_file()
@@ -81,8 +81,11 @@ def test_train_curriculum_then_resume(tmp_path):
     rows = _csv(run / "metrics.csv")
     tags = {r["tag"] for r in rows}
     for tag in ("charts/episode_return", "charts/epsilon", "charts/sps", "losses/td_loss", "losses/q_mean",
-                "eval/unseen_desc/success_rate", "eval/obj_obj/success_rate", "eval/task_obj/success_rate"):
+                "eval/unseen_desc/success_rate", "eval/obj_obj/success_rate", "eval/task_obj/success_rate",
+                "eval_averaged/unseen_desc/success_rate", "eval_averaged/task_obj/success_rate"):
         assert tag in tags, tag
+    learner = torch.load(run / "checkpoint.pt", map_location="cpu", weights_only=True)["learner"]
+    assert set(learner["averaged"]) == set(learner["online"])  # --average-horizon: the average is saved
     assert re.search(r"^done: run=tiny env_steps=\d+", first.stdout, re.M), first.stdout
 
     # Resuming with another network is refused, naming the file and the field; nothing is lost.
@@ -112,6 +115,7 @@ def test_train_curriculum_then_resume(tmp_path):
     assert all(int(r["step"]) >= c1["env_steps"] for r in rows2[len(rows):])
     saved = torch.load(run / "checkpoint.pt", weights_only=True)
     assert saved["config"]["n_step"] == 2 and saved["config"]["place_slice_steps"] == 120
+    assert saved["config"]["average_horizon"] == 8 and "averaged" in saved["learner"]  # kept on resume
 
 
 def test_sigint_saves_before_exit(tmp_path):
@@ -146,12 +150,13 @@ def test_sigint_saves_before_exit(tmp_path):
 
 
 @pytest.mark.parametrize("bad", [["--model", "transformer"], ["--curriculum", "slice"], ["--resume"],
-                                 ["--encoder", "resnet"], ["--text-encoder", "lstm"]])
+                                 ["--encoder", "resnet"], ["--text-encoder", "lstm"], ["--average-horizon", "3"]])
 def test_bad_arguments_exit_with_a_message(bad):
     proc = subprocess.run([sys.executable, str(SCRIPT), *bad, "--runs-dir", "/nonexistent"], cwd=ROOT,
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode != 0
-    assert re.search(r"--model|--curriculum|--resume|--encoder must|--text-encoder must", proc.stderr), \
+    assert re.search(r"--model|--curriculum|--resume|--encoder must|--text-encoder must|--average-horizon must",
+                     proc.stderr), \
         proc.stderr[-2000:]
 
 

@@ -90,3 +90,54 @@ def test_evaluate_failures_table_and_json_outcomes(tmp_path):
                          cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert bad.returncode != 0 and "--epsilon must be in [0, 1]; got 2.0" in bad.stderr
     assert np.isfinite([r["success"] for c in data.values() for r in c.values()]).all()
+
+
+def _checkpoint(tmp_path, average_horizon: int) -> tuple[Path, "DoubleDQN"]:
+    import dataclasses
+
+    from agent.checkpoint import capture_rng, save_checkpoint
+    from agent.dqn import DoubleDQN
+
+    torch.manual_seed(0)
+    cfg = ModelConfig("ours", num_objects=NUM_OBJECTS, vocab_size=len(default_vocabulary()), encoder="small")
+    learner = DoubleDQN(cfg, average_horizon=average_horizon)
+    if learner.averaged is not None:
+        with torch.no_grad():
+            for p in learner.averaged.parameters():
+                p.add_(torch.randn_like(p))  # weights unlike the online net's
+    path = tmp_path / f"avg{average_horizon}.pt"
+    save_checkpoint(path, {"learner": learner.state_dict(), "counters": {"env_steps": 7, "updates": 0},
+                           "epsilon": 0.05, "rng": capture_rng(), "config": {"env_mask": True},
+                           "model_config": dataclasses.asdict(cfg)})
+    return path, learner
+
+
+def test_checkpoint_policy_loads_the_weights_asked_for(tmp_path):
+    path, learner = _checkpoint(tmp_path, average_horizon=8)
+    for weights, net in (("online", learner.online), ("averaged", learner.averaged)):
+        policy = GreedyPolicy.from_checkpoint(path, weights=weights)
+        assert policy.meta["weights"] == weights
+        for a, b in zip(policy.model.state_dict().values(), net.state_dict().values()):
+            assert torch.equal(a, b)
+    with pytest.raises(ValueError, match="weights must be one of online, averaged; got 'target'"):
+        GreedyPolicy.from_checkpoint(path, weights="target")
+    plain, _ = _checkpoint(tmp_path, average_horizon=0)
+    with pytest.raises(ValueError, match="has no averaged weights .*--average-horizon"):
+        GreedyPolicy.from_checkpoint(plain, weights="averaged")
+
+
+def test_evaluate_weights_rows_and_errors(tmp_path):
+    path, _ = _checkpoint(tmp_path, average_horizon=8)
+    out_json = tmp_path / "res.json"
+    common = [sys.executable, "scripts/evaluate.py", "--episodes", "1", "--max-steps", "3", "--tags", "pickup"]
+    res = subprocess.run([*common, "--checkpoint", str(path), "--weights", "online,averaged", "--json", str(out_json)],
+                         cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    labels = list(json.loads(out_json.read_text()))
+    assert labels == ["ours (small encoder, 7 env steps)", "ours (small encoder, 7 env steps, averaged weights)"]
+    plain, _ = _checkpoint(tmp_path, average_horizon=0)
+    for bad, message in ((["--checkpoint", str(plain), "--weights", "averaged"], "has no averaged weights"),
+                         (["--checkpoint", str(path), "--weights", "target"],
+                          "--weights takes online and averaged; got 'target'")):
+        proc = subprocess.run([*common, *bad], cwd=ROOT, capture_output=True, text=True, timeout=120)
+        assert proc.returncode != 0 and message in proc.stderr, proc.stderr[-1500:]

@@ -22,7 +22,8 @@ def table3(*args, runs, timeout=600):
 
 def test_table3_trains_evaluates_and_resumes(tmp_path):
     args = ["--models", "ours,rnn", "--pickup-steps", "60", "--place-slice-steps", "60", "--episodes", "1",
-            "--eval-max-steps", "4", *[f"--train-arg={a}" for a in TINY]]
+            "--eval-max-steps", "4", "--weights", "online,averaged", "--train-arg=--average-horizon=8",
+            *[f"--train-arg={a}" for a in TINY]]
     first = table3(*args, runs=tmp_path)
     assert first.returncode == 0, first.stdout[-3000:] + first.stderr[-3000:]
     counters = {}
@@ -32,9 +33,10 @@ def test_table3_trains_evaluates_and_resumes(tmp_path):
         assert ckpt["config"]["model"] == model and ckpt["config"]["encoder"] == "small"
         assert counters[model]["stage"] == 1 and counters[model]["env_steps"] >= 120
         assert (tmp_path / f"t_{model}" / "table3_eval.json").exists()
+        assert (tmp_path / f"t_{model}" / "table3_eval_averaged.json").exists()
     text = (tmp_path / "t_table3.md").read_text()
     rows = [line for line in text.splitlines() if line.startswith("| (c) ours") or line.startswith("| RNN")]
-    assert len(rows) == 2, text
+    assert len(rows) == 4 and sum("averaged weights" in row for row in rows) == 2, text
     for row in rows:
         values = [float(v) for v in re.findall(r"\| (\d\.\d\d)", row)]
         assert len(values) == 6 and all(0.0 <= v <= 1.0 for v in values), row
@@ -42,7 +44,7 @@ def test_table3_trains_evaluates_and_resumes(tmp_path):
 
     again = table3(*args, runs=tmp_path)
     assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
-    assert again.stdout.count("evaluation reused") == 2
+    assert again.stdout.count("evaluation reused") == 4
     for model in ("ours", "rnn"):
         ckpt = torch.load(tmp_path / f"t_{model}" / "checkpoint.pt", map_location="cpu", weights_only=True)
         assert ckpt["counters"]["env_steps"] == counters[model]["env_steps"]
@@ -56,5 +58,10 @@ def test_table3_refuses_bad_arguments(tmp_path):
     assert own.returncode == 2 and "sets that option itself" in own.stderr
     zero = table3("--pickup-steps", "0", "--place-slice-steps", "5", runs=tmp_path)
     assert zero.returncode == 2 and "--pickup-steps must be at least 1" in zero.stderr
+    weights = table3("--pickup-steps", "5", "--place-slice-steps", "5", "--weights", "online,target", runs=tmp_path)
+    assert weights.returncode == 2 and "--weights takes online and averaged" in weights.stderr
+    unkept = table3("--pickup-steps", "5", "--place-slice-steps", "5", "--weights", "averaged",
+                    "--train-arg=--average-horizon=0", runs=tmp_path)
+    assert unkept.returncode == 2 and "add --train-arg=--average-horizon=N" in unkept.stderr
     dry = table3("--pickup-steps", "5", "--place-slice-steps", "5", "--dry-run", runs=tmp_path)
     assert dry.returncode == 0 and dry.stdout.count("scripts/train.py") == 5 and not list(tmp_path.iterdir())
