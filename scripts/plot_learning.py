@@ -4,7 +4,7 @@
         [--labels "A,B"] [--x minutes] [--title TEXT]
 
 One colour per run; a solid line for the training episodes (last 100, epsilon-greedy), markers
-for each evaluated split. ``--x minutes`` puts wall-clock minutes since the run's first logged
+for each evaluated split, hollow ones for the averaged weights of a run with --average-horizon. ``--x minutes`` puts wall-clock minutes since the run's first logged
 row on the x axis instead of env steps.
 """
 
@@ -56,6 +56,7 @@ def main(argv=None) -> None:
 
     fig, ax = plt.subplots(figsize=(7.5, 4.2), dpi=110)
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    drawn: list[str] = []
     for k, (path, label) in enumerate(zip(args.csvs, labels)):
         series, first = read_series(path)
         colour = colours[k % len(colours)]
@@ -66,11 +67,18 @@ def main(argv=None) -> None:
         rows = series.get("charts/success_rate", [])
         if rows:
             ax.plot(xs(rows), [r[1] for r in rows], color=colour, lw=1.2, label=f"{label}: training episodes")
-        evals = sorted(t for t in series if t.startswith("eval/") and t.endswith("/success_rate"))
-        for j, tag in enumerate(evals):
-            rows = series[tag]
-            ax.plot(xs(rows), [r[1] for r in rows], color=colour, ls=LINESTYLES[j % len(LINESTYLES)],
-                    marker=MARKERS[j % len(MARKERS)], ms=4, lw=0.9, label=f"{label}: greedy, {tag.split('/')[1]}")
+            drawn.append(f"{label}: training episodes")
+        splits = sorted({t.split("/")[1] for t in series
+                         if t.startswith(("eval/", "eval_averaged/")) and t.endswith("/success_rate")})
+        for j, split in enumerate(splits):
+            for kind, how, fill in (("eval", "", colour), ("eval_averaged", ", averaged weights", "white")):
+                rows = series.get(f"{kind}/{split}/success_rate")
+                if not rows:
+                    continue
+                name = f"{label}: greedy{how}, {split}"
+                ax.plot(xs(rows), [r[1] for r in rows], color=colour, ls=LINESTYLES[j % len(LINESTYLES)],
+                        marker=MARKERS[j % len(MARKERS)], mfc=fill, ms=4, lw=0.9, label=name)
+                drawn.append(name)
     ax.set_xlabel("wall-clock minutes" if args.x == "minutes" else "env steps")
     ax.set_ylabel("success rate")
     ax.set_ylim(0, 1.02)
@@ -79,7 +87,7 @@ def main(argv=None) -> None:
     ax.set_title(args.title or ", ".join(labels), fontsize=9)
     fig.tight_layout()
     fig.savefig(args.out)
-    print(f"wrote {args.out}")
+    print(f"wrote {args.out}: " + "; ".join(drawn))
 
 
 if __name__ == "__main__":

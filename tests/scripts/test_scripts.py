@@ -59,11 +59,15 @@ def test_plot_learning_overlays_runs_and_refuses_a_foreign_csv(tmp_path):
         for i in range(1, 6):
             rows += [f"{1000 * i},charts/success_rate,{0.1 * i + shift},{100.0 + 60 * i}",
                      f"{1000 * i},eval/unseen_desc/success_rate,{0.1 * i},{100.0 + 60 * i}"]
+            if name == "b":
+                rows += [f"{1000 * i},eval_averaged/unseen_desc/success_rate,{0.1 * i},{100.0 + 60 * i}"]
         (tmp_path / name / "metrics.csv").write_text("\n".join(rows) + "\n")
     png = tmp_path / "curve.png"
     out = run("scripts/plot_learning.py", str(png), str(tmp_path / "a" / "metrics.csv"),
               str(tmp_path / "b" / "metrics.csv"), "--labels", "A,B", "--x", "minutes")
     assert "wrote" in out and png.stat().st_size > 10_000
+    assert out.strip().endswith("wrote {}: A: training episodes; A: greedy, unseen_desc; B: training episodes; "
+                                "B: greedy, unseen_desc; B: greedy, averaged weights, unseen_desc".format(png)), out
     (tmp_path / "bad.csv").write_text("x,y\n1,2\n")
     bad = subprocess.run([sys.executable, "scripts/plot_learning.py", str(png), str(tmp_path / "bad.csv")],
                          cwd=ROOT, capture_output=True, text=True, timeout=120)
