@@ -16,6 +16,12 @@ from agent.obs import ObsEncoder, to_tensors
 WEIGHTS = ("online", "averaged")  # the learner's networks a policy can be loaded from
 
 
+def checkpoint_weights(path) -> list[str]:
+    """The ``WEIGHTS`` a training checkpoint holds: online, and averaged where the run kept an average."""
+    learner = load_checkpoint(path)["learner"]
+    return [w for w in WEIGHTS if w in learner]
+
+
 class GreedyPolicy:
     """argmax_a Q(s, a) of the online network over the actions it was trained to consider:
     interactions on objects in view, and, for a run trained with the env's action mask, only

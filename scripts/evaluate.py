@@ -4,15 +4,16 @@
     MUJOCO_GL=egl python scripts/evaluate.py --policy expert      # the ceiling
     MUJOCO_GL=egl python scripts/evaluate.py --policy random      # the floor
     MUJOCO_GL=egl python scripts/evaluate.py --checkpoint runs/A/checkpoint.pt --epsilon 0.05 --failures
-    MUJOCO_GL=egl python scripts/evaluate.py --checkpoint runs/A/checkpoint.pt --weights online,averaged
+    MUJOCO_GL=egl python scripts/evaluate.py --checkpoint runs/A/checkpoint.pt --weights averaged
 
 For each policy: greedy success rate on seen place/slice task types with their training
 descriptions ("seen tasks, seen descriptions") and their held-out ones ("unseen descriptions"),
 and on the unseen task types of the obj-obj and task-obj settings; plus the pickup types with
 training and held-out descriptions. --episodes per task type and column, fixed seeds.
 
---weights averaged evaluates the moving average of the online weights that a run trained with
---average-horizon keeps (--weights online,averaged: both, as two rows).
+Each checkpoint gets a row for its online net and, where the run kept one (train.py's
+--average-horizon, on by default), a row for the moving average of its weights; --weights online
+or --weights averaged picks one.
 
 --epsilon E evaluates a checkpoint's policy epsilon-greedily, as it acts in training (a random
 action among those it considers, with probability E). --failures adds a table of how episodes
@@ -132,9 +133,10 @@ def main(argv=None):
                     help="task tags whose columns to evaluate (comma-separated; e.g. pickup)")
     ap.add_argument("--epsilon", type=float, default=0.0,
                     help="checkpoint policies act epsilon-greedily (0: greedy, the default)")
-    ap.add_argument("--weights", default="online",
+    ap.add_argument("--weights", default="auto",
                     help="which weights of each checkpoint act, comma-separated rows: online (the learner's "
-                         "online net) | averaged (the moving average a run with --average-horizon keeps)")
+                         "online net) | averaged (the moving average of its weights that train.py keeps, "
+                         "--average-horizon) | auto (both where the checkpoint has an average, else online)")
     ap.add_argument("--failures", action="store_true",
                     help="also print how the episodes ended: success, failed after repeating a state, time-out, other")
     args = ap.parse_args(argv)
@@ -145,12 +147,19 @@ def main(argv=None):
     if not tags or tags - known:
         ap.error(f"--tags takes tags from {', '.join(sorted(known))}; got {args.tags!r}")
     columns = [c for c in COLUMNS if c[2] in tags]
-    from agent.policy import WEIGHTS
+    from agent.checkpoint import CheckpointError
+    from agent.policy import WEIGHTS, checkpoint_weights
 
     weights = [w.strip() for w in args.weights.split(",") if w.strip()]
-    if not weights or set(weights) - set(WEIGHTS):
-        ap.error(f"--weights takes {' and '.join(WEIGHTS)}; got {args.weights!r}")
-    rows = [("checkpoint", c, w) for c in args.checkpoint for w in weights] + [(p, None, "online") for p in args.policy]
+    if args.weights.strip() != "auto" and (not weights or set(weights) - set(WEIGHTS)):
+        ap.error(f"--weights takes {' and '.join(WEIGHTS)}, or auto; got {args.weights!r}")
+    rows = []
+    for c in args.checkpoint:
+        try:
+            rows += [("checkpoint", c, w) for w in (checkpoint_weights(c) if weights == ["auto"] else weights)]
+        except CheckpointError as e:  # a missing, corrupt or foreign file: the message names it
+            ap.error(str(e))
+    rows += [(p, None, "online") for p in args.policy]
     if not rows:
         ap.error("give at least one --checkpoint or --policy")
     results = {}
@@ -158,7 +167,9 @@ def main(argv=None):
     for kind, ckpt, w in rows:
         try:
             make, label = policy_factory(kind, ckpt, args.seed, args.epsilon, w)
-        except ValueError as e:  # e.g. --weights averaged for a run that kept no average
+            if label in results:  # two checkpoints of one model at one step count
+                label += f" [{ckpt}]"
+        except (ValueError, CheckpointError) as e:  # e.g. --weights averaged for a run that kept no average
             ap.error(str(e))
         results[label] = {}
         for col, split, tag in columns:

@@ -13,8 +13,9 @@ reused while its checkpoint's counters and the evaluation settings are unchanged
 progress with a save. Each final checkpoint is evaluated by ``scripts/evaluate.py`` (greedy,
 fixed seeds); the table goes to stdout and to ``runs/<prefix>_table3.md``, the per-task results
 to ``runs/<prefix>_<model>/table3_eval.json``. ``--references`` adds the expert and random rows.
-``--weights online,averaged`` gives each model a second row, of the moving average of its online
-weights (train.py's ``--average-horizon``; ``table3_eval_averaged.json``).
+Each model gets a second row, of the moving average of its online weights that train.py keeps by
+default (``--average-horizon``; ``table3_eval_averaged.json``); ``--weights online`` or
+``--weights averaged`` keeps one.
 """
 
 from __future__ import annotations
@@ -157,9 +158,10 @@ def main(argv=None) -> int:
     ap.add_argument("--episodes", type=int, default=10, help="evaluation episodes per task type and column")
     ap.add_argument("--eval-seed", type=int, default=1234)
     ap.add_argument("--eval-max-steps", type=int, default=100, help="step limit of an evaluation episode")
-    ap.add_argument("--weights", default="online",
+    ap.add_argument("--weights", default="auto",
                     help="which weights of each model to evaluate, comma-separated, a row each: online | averaged "
-                         "(the moving average kept with train.py's --average-horizon)")
+                         "(the moving average kept with train.py's --average-horizon, on by default) | auto "
+                         "(both where the runs keep an average, else online)")
     ap.add_argument("--references", action="store_true", help="also evaluate the expert and random policies")
     ap.add_argument("--dry-run", action="store_true", help="print the training commands and stop")
     args = ap.parse_args(argv)
@@ -178,6 +180,8 @@ def main(argv=None) -> int:
     from agent.policy import WEIGHTS
 
     weights = [w.strip() for w in args.weights.split(",") if w.strip()]
+    if weights == ["auto"]:
+        weights = ["online", "averaged"] if averaging(args.train_arg) else ["online"]
     if not weights or set(weights) - set(WEIGHTS) or len(set(weights)) != len(weights):
         ap.error(f"--weights takes online and averaged (comma-separated, each once); got {args.weights!r}")
     if "averaged" in weights and not averaging(args.train_arg):

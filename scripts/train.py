@@ -125,8 +125,8 @@ class Args:
     """target update: 1.0 hard copies every target_update_period updates; < 1 Polyak averaging every update"""
     max_grad_norm: float = 10.0
     """global gradient-norm clip (0 disables)"""
-    average_horizon: int = 0
-    """also keep a moving average of the online weights over about this many updates (0: none), saved in checkpoints and evaluated beside the online net (eval_averaged/...; scripts/evaluate.py --weights averaged); acting and targets never use it"""
+    average_horizon: int = 2000
+    """also keep a moving average of the online weights over about this many updates (0: none), saved in checkpoints and evaluated beside the online net (eval_averaged/...; scripts/evaluate.py --weights averaged); acting and targets never use it. Greedy, it scored well above the online net here (see the README)"""
     start_e: float = 1.0
     """epsilon at the start of the first stage"""
     finetune_start_e: float = 0.5

@@ -127,17 +127,26 @@ def test_checkpoint_policy_loads_the_weights_asked_for(tmp_path):
 
 
 def test_evaluate_weights_rows_and_errors(tmp_path):
+    """By default a checkpoint gets a row per weights it holds; --weights picks; bad requests fail
+    with a message."""
     path, _ = _checkpoint(tmp_path, average_horizon=8)
-    out_json = tmp_path / "res.json"
-    common = [sys.executable, "scripts/evaluate.py", "--episodes", "1", "--max-steps", "3", "--tags", "pickup"]
-    res = subprocess.run([*common, "--checkpoint", str(path), "--weights", "online,averaged", "--json", str(out_json)],
-                         cwd=ROOT, capture_output=True, text=True, timeout=300)
-    assert res.returncode == 0, res.stderr
-    labels = list(json.loads(out_json.read_text()))
-    assert labels == ["ours (small encoder, 7 env steps)", "ours (small encoder, 7 env steps, averaged weights)"]
     plain, _ = _checkpoint(tmp_path, average_horizon=0)
+    common = [sys.executable, "scripts/evaluate.py", "--episodes", "1", "--max-steps", "3", "--tags", "pickup"]
+
+    def labels(*args) -> list[str]:
+        out_json = tmp_path / "res.json"
+        res = subprocess.run([*common, *args, "--json", str(out_json)], cwd=ROOT, capture_output=True, text=True,
+                             timeout=300)
+        assert res.returncode == 0, res.stderr
+        return list(json.loads(out_json.read_text()))
+
+    row = "ours (small encoder, 7 env steps"
+    assert labels("--checkpoint", str(path), "--checkpoint", str(plain)) == [
+        f"{row})", f"{row}, averaged weights)", f"{row}) [{plain}]"]  # same model and steps: the file tells
+    assert labels("--checkpoint", str(path), "--weights", "averaged") == [f"{row}, averaged weights)"]
     for bad, message in ((["--checkpoint", str(plain), "--weights", "averaged"], "has no averaged weights"),
                          (["--checkpoint", str(path), "--weights", "target"],
-                          "--weights takes online and averaged; got 'target'")):
+                          "--weights takes online and averaged, or auto; got 'target'"),
+                         (["--checkpoint", str(tmp_path / "none.pt")], "none.pt: no such file")):
         proc = subprocess.run([*common, *bad], cwd=ROOT, capture_output=True, text=True, timeout=120)
         assert proc.returncode != 0 and message in proc.stderr, proc.stderr[-1500:]
