@@ -23,7 +23,8 @@ def checkpoint_weights(path) -> list[str]:
 
 
 class GreedyPolicy:
-    """argmax_a Q(s, a) of the online network over the actions it was trained to consider:
+    """argmax_a Q(s, a) of a trained network (a checkpoint's online net, or the moving average
+    of its weights) over the actions it was trained to consider:
     interactions on objects in view, and, for a run trained with the env's action mask, only
     what ``info["action_mask"]`` allows. With ``epsilon > 0`` it acts as in training: with that
     probability a uniformly random one of those actions (``seed`` seeds the draws)."""

@@ -4,8 +4,9 @@
         [--labels "A,B"] [--x minutes] [--title TEXT]
 
 One colour per run; a solid line for the training episodes (last 100, epsilon-greedy), markers
-for each evaluated split, hollow ones for the averaged weights of a run with --average-horizon. ``--x minutes`` puts wall-clock minutes since the run's first logged
-row on the x axis instead of env steps.
+for each evaluated split, hollow ones for the averaged weights (train.py's --average-horizon).
+``--x minutes`` puts wall-clock minutes since the run's first logged row on the x axis instead
+of env steps.
 """
 
 from __future__ import annotations

@@ -7,7 +7,9 @@
 Stages: "pickup" pre-trains on the 10 pickup task types (train descriptions), "place_slice"
 fine-tunes on the seen place and slice types (Table 2). Every ``--eval-every`` env steps the
 greedy policy is evaluated: training and unseen descriptions in the pickup stage, and
-unseen descriptions, obj_obj and task_obj in the place/slice stage. Logs go to
+unseen descriptions, obj_obj and task_obj in the place/slice stage; the online net's
+(``eval/...``), and the moving average of its weights' (``eval_averaged/...``,
+``--average-horizon``), which scored higher. Logs go to
 ``runs/<run_name>/`` (TensorBoard events and ``metrics.csv``: step, tag, value, wall time),
 checkpoints to ``runs/<run_name>/checkpoint.pt`` (+ ``replay.npz``). Ctrl-C saves and exits.
 """
