@@ -43,7 +43,8 @@ def compose(ego: np.ndarray, video: np.ndarray, lines: list[tuple[str, tuple]]) 
     return np.concatenate([top, text], axis=0)
 
 
-def make_policy(kind: str, core: KitchenCore, rng: np.random.Generator, checkpoint: str | None):
+def make_policy(kind: str, core: KitchenCore, rng: np.random.Generator, checkpoint: str | None,
+                weights: str = "auto"):
     if kind == "expert":
         expert = Expert(core)
         return expert.reset, lambda obs, info: expert.act()
@@ -52,9 +53,15 @@ def make_policy(kind: str, core: KitchenCore, rng: np.random.Generator, checkpoi
     if kind == "checkpoint":
         if not checkpoint:
             raise SystemExit("--policy checkpoint needs --checkpoint PATH")
-        from agent.policy import GreedyPolicy  # the agent package; imported only when asked for
+        from agent.checkpoint import CheckpointError  # the agent package; imported only when asked for
+        from agent.policy import GreedyPolicy, checkpoint_weights
 
-        policy = GreedyPolicy.from_checkpoint(checkpoint)
+        try:
+            if weights == "auto":  # the averaged weights where the run kept them: they scored higher
+                weights = checkpoint_weights(checkpoint)[-1]
+            policy = GreedyPolicy.from_checkpoint(checkpoint, weights=weights)
+        except (CheckpointError, ValueError) as e:
+            raise SystemExit(f"export_video.py: {e}") from None
         return policy.reset, policy.act
     raise SystemExit(f"unknown --policy {kind!r}; choose expert, random or checkpoint")
 
@@ -64,6 +71,9 @@ def main(argv=None):
     ap.add_argument("--task", default="slice bread with knife", help="a task type name")
     ap.add_argument("--policy", default="expert", help="expert | random | checkpoint")
     ap.add_argument("--checkpoint", default=None, help="agent checkpoint for --policy checkpoint")
+    ap.add_argument("--weights", default="auto", choices=("auto", "online", "averaged"),
+                    help="the checkpoint's weights that act: online, averaged (train.py's --average-horizon), "
+                         "or auto (averaged where the checkpoint has them, else online)")
     ap.add_argument("--episodes", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--max-steps", type=int, default=100)
@@ -77,7 +87,7 @@ def main(argv=None):
     split = "train" if task.tag in ("pickup", "seen") else task.tag
     core = KitchenCore(split=split, task=task.name, max_steps=args.max_steps)
     rng = np.random.default_rng(args.seed)
-    reset_policy, act = make_policy(args.policy, core, rng, args.checkpoint)
+    reset_policy, act = make_policy(args.policy, core, rng, args.checkpoint, args.weights)
     camera = VideoCamera(core.sim, PANEL, 480)
     out = Path(args.out or f"videos/{task.name.replace(' ', '_')}_{args.policy}.mp4")
     out.parent.mkdir(parents=True, exist_ok=True)

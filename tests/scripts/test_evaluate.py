@@ -150,3 +150,19 @@ def test_evaluate_weights_rows_and_errors(tmp_path):
                          (["--checkpoint", str(tmp_path / "none.pt")], "none.pt: no such file")):
         proc = subprocess.run([*common, *bad], cwd=ROOT, capture_output=True, text=True, timeout=120)
         assert proc.returncode != 0 and message in proc.stderr, proc.stderr[-1500:]
+
+
+def test_export_video_of_a_checkpoint_picks_its_weights(tmp_path):
+    path, _ = _checkpoint(tmp_path, average_horizon=8)
+    plain, _ = _checkpoint(tmp_path, average_horizon=0)
+    common = [sys.executable, "scripts/export_video.py", "--task", "pickup apple", "--policy", "checkpoint",
+              "--max-steps", "3", "--fps", "1"]
+    for ckpt, weights in ((path, "averaged"), (plain, "auto")):
+        out = tmp_path / f"{weights}.mp4"
+        res = subprocess.run([*common, "--checkpoint", str(ckpt), "--weights", weights, "--out", str(out)],
+                             cwd=ROOT, capture_output=True, text=True, timeout=300)
+        assert res.returncode == 0, res.stderr[-2000:]
+        assert out.stat().st_size > 1000
+    bad = subprocess.run([*common, "--checkpoint", str(plain), "--weights", "averaged", "--out",
+                          str(tmp_path / "x.mp4")], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert bad.returncode != 0 and "has no averaged weights" in bad.stderr, bad.stderr[-2000:]
