@@ -65,15 +65,15 @@ def train_command(args, model: str) -> list[str]:
 
 
 def train_default(field: str):
-    """A default of scripts/train.py's Args."""
-    import dataclasses
-    import importlib.util
+    """A default of scripts/train.py's Args, read from its source (no import of the trainer)."""
+    import ast
 
-    spec = importlib.util.spec_from_file_location("train_defaults", ROOT / "scripts" / "train.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses resolve string annotations through sys.modules
-    spec.loader.exec_module(module)
-    return {f.name: f.default for f in dataclasses.fields(module.Args)}[field]
+    tree = ast.parse((ROOT / "scripts" / "train.py").read_text())
+    (args_class,) = [n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "Args"]
+    for node in args_class.body:
+        if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name) and node.target.id == field:
+            return ast.literal_eval(node.value)
+    raise KeyError(f"scripts/train.py's Args has no field {field!r}")
 
 
 def averaging(train_args: list[str]) -> bool:

@@ -65,3 +65,22 @@ def test_table3_refuses_bad_arguments(tmp_path):
     assert unkept.returncode == 2 and "add --train-arg=--average-horizon=N" in unkept.stderr
     dry = table3("--pickup-steps", "5", "--place-slice-steps", "5", "--dry-run", runs=tmp_path)
     assert dry.returncode == 0 and dry.stdout.count("scripts/train.py") == 5 and not list(tmp_path.iterdir())
+
+
+def test_table3_reads_train_py_defaults_and_the_last_average_horizon_given():
+    import dataclasses
+    import importlib.util
+
+    def load(name):
+        spec = importlib.util.spec_from_file_location(f"{name}_under_test", ROOT / "scripts" / f"{name}.py")
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[spec.name] = module  # dataclasses resolve string annotations through sys.modules
+        spec.loader.exec_module(module)
+        return module
+
+    table3_mod, train = load("table3"), load("train")
+    for f in dataclasses.fields(train.Args):  # every default, read from the source, as the dataclass has it
+        assert table3_mod.train_default(f.name) == f.default, f.name
+    assert table3_mod.averaging([]) == (train.Args().average_horizon != 0)
+    assert not table3_mod.averaging(["--average-horizon=8", "--average-horizon", "0"])
+    assert table3_mod.averaging(["--average-horizon=0", "--average-horizon=16"])
