@@ -302,28 +302,27 @@ class DoubleDQN:
         return norm
 
     @torch.no_grad()
-    def sync_target(self, force: bool = False) -> None:
-        online = list(self.online.parameters())
-        target = list(self.target.parameters())
-        if self.tau < 1.0 and not force:
-            torch._foreach_lerp_(target, online, self.tau)
-            self._target_lowp = None
-        elif force or self.updates % self.target_update_period == 0:
-            torch._foreach_copy_(target, online)
-            self._target_lowp = None
-        for bt, bo in zip(self.target.buffers(), self.online.buffers()):
-            bt.copy_(bo)
+    def _move_towards_online(self, net: nn.Module, rate: float) -> None:
+        """net's weights move ``rate`` of the way to the online net's (1: a copy); buffers are copied."""
+        params, online = list(net.parameters()), list(self.online.parameters())
+        if rate < 1.0:
+            torch._foreach_lerp_(params, online, rate)
+        else:
+            torch._foreach_copy_(params, online)
+        for b, bo in zip(net.buffers(), self.online.buffers()):
+            b.copy_(bo)
 
-    @torch.no_grad()
+    def sync_target(self, force: bool = False) -> None:
+        if force or self.tau < 1.0 or self.updates % self.target_update_period == 0:
+            self._move_towards_online(self.target, 1.0 if force else self.tau)
+            self._target_lowp = None
+
     def update_average(self) -> None:
         """Move the averaged weights ``AVERAGE_EVERY / average_horizon`` of the way to the online
         ones, every ``AVERAGE_EVERY`` updates (a no-op without an average)."""
         if self.averaged is None or self.updates % self.AVERAGE_EVERY:
             return
-        rate = self.AVERAGE_EVERY / self.average_horizon
-        torch._foreach_lerp_(list(self.averaged.parameters()), list(self.online.parameters()), rate)
-        for ba, bo in zip(self.averaged.buffers(), self.online.buffers()):
-            ba.copy_(bo)
+        self._move_towards_online(self.averaged, self.AVERAGE_EVERY / self.average_horizon)
 
     # ------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict[str, Any]:

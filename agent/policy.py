@@ -16,6 +16,17 @@ from agent.obs import ObsEncoder, to_tensors
 WEIGHTS = ("online", "averaged")  # the learner's networks a policy can be loaded from
 
 
+def parse_weights(text: str) -> list[str] | None:
+    """A ``--weights`` value: comma-separated ``WEIGHTS`` (repeats dropped), or ``auto`` (None: the
+    caller picks what is there)."""
+    names = list(dict.fromkeys(w.strip() for w in text.split(",") if w.strip()))
+    if names == ["auto"]:
+        return None
+    if not names or set(names) - set(WEIGHTS):
+        raise ValueError(f"--weights takes {' and '.join(WEIGHTS)}, or auto; got {text!r}")
+    return names
+
+
 def checkpoint_weights(path) -> list[str]:
     """The ``WEIGHTS`` a training checkpoint holds: online, and averaged where the run kept an average."""
     learner = load_checkpoint(path)["learner"]

@@ -148,15 +148,16 @@ def main(argv=None):
         ap.error(f"--tags takes tags from {', '.join(sorted(known))}; got {args.tags!r}")
     columns = [c for c in COLUMNS if c[2] in tags]
     from agent.checkpoint import CheckpointError
-    from agent.policy import WEIGHTS, checkpoint_weights
+    from agent.policy import checkpoint_weights, parse_weights
 
-    weights = [w.strip() for w in args.weights.split(",") if w.strip()]
-    if args.weights.strip() != "auto" and (not weights or set(weights) - set(WEIGHTS)):
-        ap.error(f"--weights takes {' and '.join(WEIGHTS)}, or auto; got {args.weights!r}")
+    try:
+        weights = parse_weights(args.weights)
+    except ValueError as e:
+        ap.error(str(e))
     rows = []
     for c in args.checkpoint:
         try:
-            rows += [("checkpoint", c, w) for w in (checkpoint_weights(c) if weights == ["auto"] else weights)]
+            rows += [("checkpoint", c, w) for w in (checkpoint_weights(c) if weights is None else weights)]
         except CheckpointError as e:  # a missing, corrupt or foreign file: the message names it
             ap.error(str(e))
     rows += [(p, None, "online") for p in args.policy]

@@ -177,13 +177,12 @@ def main(argv=None) -> int:
                                    "--place-slice-steps", "--seed", "--resume"):
             ap.error(f"--train-arg {extra!r}: table3.py sets that option itself")
 
-    from agent.policy import WEIGHTS
+    from agent.policy import parse_weights
 
-    weights = [w.strip() for w in args.weights.split(",") if w.strip()]
-    if weights == ["auto"]:
-        weights = ["online", "averaged"] if averaging(args.train_arg) else ["online"]
-    if not weights or set(weights) - set(WEIGHTS) or len(set(weights)) != len(weights):
-        ap.error(f"--weights takes online and averaged (comma-separated, each once); got {args.weights!r}")
+    try:
+        weights = parse_weights(args.weights) or (["online", "averaged"] if averaging(args.train_arg) else ["online"])
+    except ValueError as e:
+        ap.error(str(e))
     if "averaged" in weights and not averaging(args.train_arg):
         ap.error("--weights averaged needs runs that keep an average: add --train-arg=--average-horizon=N (N >= 4)")
 
