@@ -149,6 +149,29 @@ def test_sigint_saves_before_exit(tmp_path):
     assert c2["env_steps"] >= c["env_steps"] + 80 and c2["updates"] > c["updates"]
 
 
+def test_same_command_repeats_itself_across_the_stage_switch(tmp_path):
+    """Seeding in one place: one command run twice gives the same episodes, losses and weights,
+    through a wrapping replay buffer, an evaluation and the switch to the place/slice stage."""
+    args = ["--num-envs", "2", "--vector", "async", "--curriculum", "pickup,place_slice", "--pickup-steps", "120",
+            "--place-slice-steps", "80", "--save-replay", "false", "--save-every", "0", "--average-horizon", "8",
+            *TINY, "--buffer-size", "60", "--eval-every", "100", "--eval-splits-pickup", "train",
+            "--eval-splits-place-slice", "train"]
+    runs = []
+    for name in ("first", "second"):
+        _run(["--run-name", name, "--runs-dir", str(tmp_path), *args])
+        rows = [(r["step"], r["tag"], r["value"]) for r in _csv(tmp_path / name / "metrics.csv")
+                if r["tag"].startswith(("charts/episode_", "charts/success", "losses/", "eval"))]
+        learner = torch.load(tmp_path / name / "checkpoint.pt", map_location="cpu", weights_only=True)["learner"]
+        runs.append((rows, learner))
+    (rows1, learner1), (rows2, learner2) = runs
+    stage2 = [r for r in rows1 if int(r[0]) > 120 and r[1] == "losses/td_loss"]
+    assert stage2 and any(r[1] == "charts/episode_return" for r in rows1)  # the check covers the second stage
+    assert rows1 == rows2
+    for kind in ("online", "target", "averaged"):
+        for key, value in learner1[kind].items():
+            assert torch.equal(value, learner2[kind][key]), (kind, key)
+
+
 @pytest.mark.parametrize("bad", [["--model", "transformer"], ["--curriculum", "slice"], ["--resume"],
                                  ["--encoder", "resnet"], ["--text-encoder", "lstm"], ["--average-horizon", "3"]])
 def test_bad_arguments_exit_with_a_message(bad):
