@@ -77,6 +77,8 @@ def main() -> None:
     p.add_argument("--vector", default="async", help="async | sync")
     p.add_argument("--overlap", default="on", choices=("on", "off"),
                    help="async envs step while the learner updates (train.py --overlap)")
+    p.add_argument("--update-thread", default="on", choices=("on", "off"),
+                   help="the updates run in a second thread of the learner (train.py --update-thread)")
     p.add_argument("--torch-threads", type=int, default=2, help="torch.set_num_threads of the learner")
     p.add_argument("--update-burst", type=int, default=train.Args.update_burst,
                    help="updates run back to back once due (train.py --update-burst)")
@@ -96,7 +98,7 @@ def run(opts, runs_dir: str) -> None:
     args = train.Args(
         run_name="bench", runs_dir=runs_dir, model=opts.model, encoder=opts.encoder, amp_bf16=opts.amp_bf16,
         curriculum=opts.stage,
-        pickup_steps=opts.steps + opts.learning_starts, place_slice_steps=opts.steps + opts.learning_starts, num_envs=opts.num_envs, vector=opts.vector, overlap=opts.overlap == "on",
+        pickup_steps=opts.steps + opts.learning_starts, place_slice_steps=opts.steps + opts.learning_starts, num_envs=opts.num_envs, vector=opts.vector, overlap=opts.overlap == "on", update_thread=opts.update_thread == "on",
         torch_threads=opts.torch_threads, replay_ratio=opts.replay_ratio, update_burst=opts.update_burst, batch_size=opts.batch_size,
         learning_starts=opts.learning_starts, buffer_size=max(20_000, 2 * opts.steps), start_e=opts.epsilon,
         end_e=opts.epsilon, eval_episodes=0, save_every=0, save_replay=False, log_every=10**9, progress=False,
@@ -111,14 +113,15 @@ def run(opts, runs_dir: str) -> None:
         raise SystemExit("no measurement window with updates: raise --steps")
     med = {k: float(np.median([r[k] for r in rows])) for k in rows[0]}
     print(f"bench_train: stage={opts.stage} model={opts.model} encoder={opts.encoder} amp_bf16={opts.amp_bf16}->{train.resolve_amp_bf16(opts.amp_bf16)} num_envs={opts.num_envs} vector={opts.vector} overlap={opts.overlap} "
-          f"torch_threads={opts.torch_threads} replay_ratio={opts.replay_ratio} update_burst={opts.update_burst} "
+          f"update_thread={opts.update_thread} torch_threads={opts.torch_threads} replay_ratio={opts.replay_ratio} update_burst={opts.update_burst} "
           f"batch={opts.batch_size} "
           f"epsilon={opts.epsilon} cpus={os.cpu_count()}")
     print(f"  windows={len(rows)} x {opts.window} env steps (median): env_steps/s={med['sps']:.1f} "
           f"updates/s={med['ups']:.2f}   (whole run incl. {prof.first_tick - prof.created:.0f} s start-up and "
           f"the pre-update warm-up: {summary['sps']:.1f} env steps/s)")
     print("  time fractions (median): " + " ".join(f"{k}={med[k]:.2f}" for k in (*SECTIONS, "other")))
-    print("  env = waiting for the vector env's step (overlapped with the updates when async)")
+    print("  env = waiting for the vector env's step (overlapped with the updates when async); with the "
+          "update thread, update = waiting for it to finish")
 
 
 if __name__ == "__main__":

@@ -36,6 +36,7 @@ import signal
 import sys
 import time
 from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -99,6 +100,8 @@ class Args:
     """async (one spawned process per env) | sync (in-process; for --num-envs 1 or debugging)"""
     overlap: bool = True
     """with --vector async, step the envs in their processes while the learner updates (off: step, then update)"""
+    update_thread: bool = True
+    """run each env step's updates in a second thread of the learner, beside the env step, the replay writes and the episode bookkeeping (the same results as without: acting waits for them)"""
     max_steps: int = 0
     """episode time limit in env steps (0: the env's default)"""
 
@@ -392,6 +395,42 @@ class _NullSection:
 _NULL = _NullSection()
 
 
+class UpdateThread:
+    """Runs the learner's updates in one background thread, one env step's worth at a time.
+
+    ``submit`` hands over batches already sampled (so the RNG draws keep their order);
+    ``wait`` returns the last update's losses. The loop calls ``wait`` before it acts again,
+    evaluates or saves, so every network read sees the same weights as without the thread, and
+    the run's results are the same. torch releases the GIL inside its operations, so the
+    update's arithmetic runs beside the loop's Python: stepping the envs, writing the replay."""
+
+    def __init__(self, learner: DoubleDQN, torch_threads: int):
+        self.learner = learner
+        self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="update",
+                                       initializer=torch.set_num_threads, initargs=(torch_threads,))
+        self.future = None
+
+    def _run(self, batches: list) -> dict:
+        losses = {}
+        for batch in batches:
+            losses = self.learner.update(batch)
+        return losses
+
+    def submit(self, batches: list) -> None:
+        if self.future is not None:
+            raise RuntimeError("UpdateThread.submit: the previous updates were not waited for")
+        self.future = self.pool.submit(self._run, batches)
+
+    def wait(self) -> dict | None:
+        """The losses of the updates submitted last (None if none are pending); re-raises their error."""
+        future, self.future = self.future, None
+        return None if future is None else future.result()
+
+    def close(self) -> None:
+        self.wait()
+        self.pool.shutdown()
+
+
 # ------------------------------------------------------------------------ main
 def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = None) -> dict:
     prof = profiler or Profiler()
@@ -495,6 +534,7 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
     last_eval_step = -1
 
     learn_after = max(args.learning_starts, 2 * (args.n_step + 1) * args.num_envs)  # transitions before updates
+    updater = UpdateThread(learner, args.torch_threads) if args.update_thread else None
 
     def stage_done() -> bool:
         return counters["stage_steps"] >= stage_budget(args, stages[counters["stage"]])
@@ -558,11 +598,15 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
             if n_updates < args.update_burst:
                 n_updates = 0
             counters["updates_due"] -= n_updates
+            batches = []
             for _ in range(n_updates):
                 with prof.section("sample"):
                     sample = rb.sample(args.batch_size, rng)
                     word_dropout(sample, args.word_dropout, rng, unk=language.UNK, pad=language.PAD)
-                    batch = batch_to_torch(sample, device)
+                    batches.append(batch_to_torch(sample, device))
+            if batches and updater is not None:
+                updater.submit(batches)  # waited for below, after the env step and the replay writes
+            for batch in batches if updater is None else ():
                 with prof.section("update"):
                     last_losses = learner.update(batch)
             with prof.section("env"):
@@ -597,6 +641,9 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
                 ep_return[i], ep_length[i] = 0.0, 0
             autoreset = terminated | truncated
             obs_b = next_obs_b
+            if updater is not None:
+                with prof.section("update"):  # with the thread: the part of the updates the loop waits for
+                    last_losses = updater.wait() or last_losses
 
             prev_steps = counters["env_steps"]
             counters["env_steps"] += n_real
@@ -645,6 +692,8 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
             env.close()
 
     bar.close()
+    if updater is not None:
+        updater.close()
     save(obs_b)
     logger.close()
     signal.signal(signal.SIGINT, old_handler)

@@ -151,25 +151,28 @@ def test_sigint_saves_before_exit(tmp_path):
 
 def test_same_command_repeats_itself_across_the_stage_switch(tmp_path):
     """Seeding in one place: one command run twice gives the same episodes, losses and weights,
-    through a wrapping replay buffer, an evaluation and the switch to the place/slice stage."""
+    through a wrapping replay buffer, an evaluation and the switch to the place/slice stage; and
+    so does the same command with its updates in the loop's own thread (--update-thread false)."""
     args = ["--num-envs", "2", "--vector", "async", "--curriculum", "pickup,place_slice", "--pickup-steps", "120",
             "--place-slice-steps", "80", "--save-replay", "false", "--save-every", "0", "--average-horizon", "8",
             *TINY, "--buffer-size", "60", "--eval-every", "100", "--eval-splits-pickup", "train",
             "--eval-splits-place-slice", "train"]
-    runs = []
-    for name in ("first", "second"):
-        _run(["--run-name", name, "--runs-dir", str(tmp_path), *args])
+    runs = {}
+    for name, extra in (("first", []), ("second", []), ("unthreaded", ["--update-thread", "false"])):
+        _run(["--run-name", name, "--runs-dir", str(tmp_path), *args, *extra])
         rows = [(r["step"], r["tag"], r["value"]) for r in _csv(tmp_path / name / "metrics.csv")
                 if r["tag"].startswith(("charts/episode_", "charts/success", "losses/", "eval"))]
         learner = torch.load(tmp_path / name / "checkpoint.pt", map_location="cpu", weights_only=True)["learner"]
-        runs.append((rows, learner))
-    (rows1, learner1), (rows2, learner2) = runs
+        runs[name] = (rows, learner)
+    rows1, learner1 = runs["first"]
     stage2 = [r for r in rows1 if int(r[0]) > 120 and r[1] == "losses/td_loss"]
     assert stage2 and any(r[1] == "charts/episode_return" for r in rows1)  # the check covers the second stage
-    assert rows1 == rows2
-    for kind in ("online", "target", "averaged"):
-        for key, value in learner1[kind].items():
-            assert torch.equal(value, learner2[kind][key]), (kind, key)
+    for name in ("second", "unthreaded"):
+        rows2, learner2 = runs[name]
+        assert rows1 == rows2, name
+        for kind in ("online", "target", "averaged"):
+            for key, value in learner1[kind].items():
+                assert torch.equal(value, learner2[kind][key]), (name, kind, key)
 
 
 @pytest.mark.parametrize("bad", [["--model", "transformer"], ["--curriculum", "slice"], ["--resume"],
@@ -228,3 +231,34 @@ def test_physics_error_episode_is_written_for_replay_episode(tmp_path):
     res = subprocess.run([sys.executable, "scripts/replay_episode.py", str(path)], cwd=ROOT, capture_output=True,
                          text=True, timeout=120)
     assert "place apple in plate" in res.stdout and res.stdout.count("DIFFERS") == 1, res.stdout + res.stderr
+
+
+def test_update_thread_runs_the_updates_in_order_and_reraises_their_errors():
+    """train.UpdateThread: the updates it runs in its thread leave the learner exactly as the
+    same updates run in the caller's; an update's error reaches the caller at wait(); a second
+    submit before wait() is refused."""
+    sys.path.insert(0, str(ROOT / "tests" / "agent"))
+    from test_dqn import _batch, _learner
+
+    train = _load_train_module()
+    batches = [_batch(seed=s) for s in range(3)]
+    threaded, direct = _learner(lr=1e-3), _learner(lr=1e-3)
+    worker = train.UpdateThread(threaded, torch_threads=torch.get_num_threads())
+    try:
+        assert worker.wait() is None  # nothing pending
+        worker.submit(batches[:2])
+        with pytest.raises(RuntimeError, match="not waited for"):
+            worker.submit(batches[2:])
+        losses = worker.wait()
+        worker.submit(batches[2:])
+        last = worker.wait()
+        expected = [direct.update(b) for b in batches]
+        assert losses == expected[1] and last == expected[2]
+        assert threaded.updates == direct.updates == 3
+        for (name, p), q in zip(threaded.online.named_parameters(), direct.online.parameters()):
+            assert torch.equal(p, q), name
+        worker.submit([{"obs": {}}])  # not a batch: the update's own error, raised here
+        with pytest.raises(KeyError):
+            worker.wait()
+    finally:
+        worker.close()
