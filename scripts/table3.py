@@ -16,6 +16,12 @@ to ``runs/<prefix>_<model>/table3_eval.json``. ``--references`` adds the expert 
 Each model gets a second row, of the moving average of its online weights that train.py keeps by
 default (``--average-horizon``; ``table3_eval_averaged.json``); ``--weights online`` or
 ``--weights averaged`` keeps one.
+
+``--results DIR`` also keeps each row's results in ``DIR/<prefix>_<model>[_averaged].json``, with
+the training settings (model, budgets, seed, ``--train-arg`` s) and the run's counters: a folder
+to commit, so that rows trained in different sessions make one table. A model whose run folder
+is gone is then not trained again when DIR holds its rows for the same training and evaluation
+settings; delete its files to train it again.
 """
 
 from __future__ import annotations
@@ -134,6 +140,40 @@ def evaluate(args, label: str, policy_args: list[str], cache: Path, stamp: dict)
     return label_in_file, results[label_in_file]
 
 
+def kept_rows(results_dir: Path | None, name: str, weights: list[str], train_stamp: dict,
+              eval_stamp: dict) -> list[tuple[str, dict, dict]] | None:
+    """The rows of ``--results`` for one model, [(label, results, counters)] in ``weights`` order,
+    if every one is there for these training and evaluation settings; else None."""
+    if results_dir is None:
+        return None
+    rows = []
+    for w in weights:
+        path = results_dir / (f"{name}.json" if w == "online" else f"{name}_{w}.json")
+        try:
+            saved = json.loads(path.read_text())
+            stamp = saved["stamp"]
+            if saved["train"] != train_stamp or {k: stamp.get(k) for k in eval_stamp} != eval_stamp:
+                return None
+            rows.append((saved["label"], saved["results"], {k: v for k, v in stamp.items() if k not in eval_stamp}))
+        except (OSError, json.JSONDecodeError, KeyError, TypeError, AttributeError):
+            return None
+    return rows
+
+
+def keep_row(results_dir: Path, name: str, weights: str, train_stamp: dict, cache: Path) -> None:
+    """Copy one evaluation cache into ``--results``, with the training settings."""
+    saved = json.loads(cache.read_text())
+    path = results_dir / (f"{name}.json" if weights == "online" else f"{name}_{weights}.json")
+    tmp = path.with_name(path.name + ".part")
+    tmp.write_text(json.dumps({"train": train_stamp, **saved}, indent=1) + "\n")
+    os.replace(tmp, path)
+
+
+def row_label(model: str, counters: dict, weights: str) -> str:
+    return (f"{ROW_NAMES[model]} ({counters['env_steps']} env steps"
+            + ("" if weights == "online" else f", {weights} weights") + ")")
+
+
 def table(rows: list[tuple[str, dict]], args) -> str:
     lines = [f"Table 3 for kitchen_mj: greedy success, {args.episodes} episodes per task type and column "
              f"(evaluation seed {args.eval_seed}, at most {args.eval_max_steps} steps); every model trained with --pickup-steps {args.pickup_steps} "
@@ -162,6 +202,9 @@ def main(argv=None) -> int:
                     help="which weights of each model to evaluate, comma-separated, a row each: online | averaged "
                          "(the moving average kept with train.py's --average-horizon, on by default) | auto "
                          "(both where the runs keep an average, else online)")
+    ap.add_argument("--results", default=None,
+                    help="also keep each row's results in this folder (to commit); a model whose run folder is "
+                         "gone is taken from there instead of trained again, if its settings match")
     ap.add_argument("--references", action="store_true", help="also evaluate the expert and random policies")
     ap.add_argument("--dry-run", action="store_true", help="print the training commands and stop")
     args = ap.parse_args(argv)
@@ -192,8 +235,21 @@ def main(argv=None) -> int:
         return 0
     Path(args.runs_dir).mkdir(parents=True, exist_ok=True)
     eval_stamp = {"episodes": args.episodes, "seed": args.eval_seed, "max_steps": args.eval_max_steps}
+    results_dir = Path(args.results) if args.results else None
+    if results_dir is not None:
+        results_dir.mkdir(parents=True, exist_ok=True)
     rows = []
     for model in models:
+        name = f"{args.prefix}_{model}"
+        train_stamp = {"model": model, "pickup_steps": args.pickup_steps, "place_slice_steps": args.place_slice_steps,
+                       "seed": args.seed, "train_arg": list(args.train_arg)}
+        kept = None if (Path(args.runs_dir) / name / "checkpoint.pt").exists() else \
+            kept_rows(results_dir, name, weights, train_stamp, eval_stamp)
+        if kept is not None:
+            print(f"table3: {model}: rows reused from {results_dir} (its run folder is not here; delete "
+                  f"{results_dir}/{name}*.json to train it again)", flush=True)
+            rows += [(row_label(model, counters, w), res) for w, (_, res, counters) in zip(weights, kept)]
+            continue
         cmd = train_command(args, model)
         print(f"table3: {model}: " + " ".join(cmd), flush=True)
         returncode, interrupted = run_to_the_end(cmd)
@@ -211,11 +267,13 @@ def main(argv=None) -> int:
             cache = ckpt.parent / ("table3_eval.json" if w == "online" else f"table3_eval_{w}.json")
             _, res = evaluate(args, model, ["--checkpoint", str(ckpt), "--weights", w], cache,
                               {**counters, **eval_stamp})
-            rows.append((f"{ROW_NAMES[model]} ({counters['env_steps']} env steps"
-                         + ("" if w == "online" else f", {w} weights") + ")", res))
+            if results_dir is not None:
+                keep_row(results_dir, name, w, train_stamp, cache)
+            rows.append((row_label(model, counters, w), res))
     if args.references:
         for policy in ("expert", "random"):
-            cache = Path(args.runs_dir) / f"{args.prefix}_{policy}_eval.json"
+            cache = (results_dir / f"{args.prefix}_{policy}.json" if results_dir is not None
+                     else Path(args.runs_dir) / f"{args.prefix}_{policy}_eval.json")
             label, res = evaluate(args, policy, ["--policy", policy], cache, eval_stamp)
             rows.append((label, res))
     text = table(rows, args)

@@ -51,6 +51,43 @@ def test_table3_trains_evaluates_and_resumes(tmp_path):
     assert (tmp_path / "t_table3.md").read_text() == text
 
 
+def test_table3_results_folder_keeps_rows_whose_runs_are_gone(tmp_path):
+    import json
+    import shutil
+
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import table3 as table3_mod
+
+    results = tmp_path / "results"
+    args = ["--models", "rnn", "--pickup-steps", "60", "--place-slice-steps", "60", "--episodes", "1",
+            "--eval-max-steps", "4", "--train-arg=--average-horizon=8", "--results", str(results),
+            *[f"--train-arg={a}" for a in TINY]]
+    first = table3(*args, runs=tmp_path / "runs")
+    assert first.returncode == 0, first.stdout[-3000:] + first.stderr[-3000:]
+    assert sorted(p.name for p in results.iterdir()) == ["t_rnn.json", "t_rnn_averaged.json"]
+    kept = json.loads((results / "t_rnn.json").read_text())
+    assert kept["train"] == {"model": "rnn", "pickup_steps": 60, "place_slice_steps": 60, "seed": 1,
+                             "train_arg": ["--average-horizon=8", *TINY]}
+    assert kept["stamp"]["env_steps"] >= 120 and kept["stamp"]["episodes"] == 1
+    text = (tmp_path / "runs" / "t_table3.md").read_text()
+
+    shutil.rmtree(tmp_path / "runs" / "t_rnn")  # a later session: this run's folder is gone
+    again = table3(*args, runs=tmp_path / "runs")
+    assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
+    assert "rnn: rows reused from" in again.stdout and not (tmp_path / "runs" / "t_rnn").exists()
+    assert "scripts/train.py" not in again.stdout and "scripts/evaluate.py" not in again.stdout
+    assert (tmp_path / "runs" / "t_table3.md").read_text() == text
+
+    # Other training or evaluation settings do not take the kept rows.
+    train_stamp, eval_stamp = kept["train"], {"episodes": 1, "seed": 1234, "max_steps": 4}
+    assert table3_mod.kept_rows(results, "t_rnn", ["online", "averaged"], train_stamp, eval_stamp)
+    assert table3_mod.kept_rows(results, "t_rnn", ["online"], {**train_stamp, "seed": 2}, eval_stamp) is None
+    assert table3_mod.kept_rows(results, "t_rnn", ["online"], train_stamp, {**eval_stamp, "episodes": 2}) is None
+    assert table3_mod.kept_rows(results, "t_full", ["online"], {**train_stamp, "model": "full"}, eval_stamp) is None
+    (results / "t_rnn_averaged.json").write_text("{not json")
+    assert table3_mod.kept_rows(results, "t_rnn", ["online", "averaged"], train_stamp, eval_stamp) is None
+
+
 def test_table3_refuses_bad_arguments(tmp_path):
     bad = table3("--models", "ours,foo", "--pickup-steps", "5", "--place-slice-steps", "5", runs=tmp_path)
     assert bad.returncode == 2 and "from ours, no_cross_modal, full, rnn, gated_attention" in bad.stderr
