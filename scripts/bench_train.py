@@ -77,7 +77,7 @@ def main() -> None:
     p.add_argument("--vector", default="async", help="async | sync")
     p.add_argument("--overlap", default="on", choices=("on", "off"),
                    help="async envs step while the learner updates (train.py --overlap)")
-    p.add_argument("--update-thread", default="on", choices=("on", "off"),
+    p.add_argument("--update-thread", default="off", choices=("on", "off"),
                    help="the updates run in a second thread of the learner (train.py --update-thread)")
     p.add_argument("--torch-threads", type=int, default=2, help="torch.set_num_threads of the learner")
     p.add_argument("--update-burst", type=int, default=train.Args.update_burst,

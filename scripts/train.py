@@ -100,8 +100,8 @@ class Args:
     """async (one spawned process per env) | sync (in-process; for --num-envs 1 or debugging)"""
     overlap: bool = True
     """with --vector async, step the envs in their processes while the learner updates (off: step, then update)"""
-    update_thread: bool = True
-    """run each env step's updates in a second thread of the learner, beside the env step, the replay writes and the episode bookkeeping (the same results as without: acting waits for them)"""
+    update_thread: bool = False
+    """run each env step's updates in a second thread of the learner, beside the env step, the replay writes and the episode bookkeeping (the same results as without: acting waits for them); slower on this 2-core machine (see the README)"""
     max_steps: int = 0
     """episode time limit in env steps (0: the env's default)"""
 

@@ -152,13 +152,13 @@ def test_sigint_saves_before_exit(tmp_path):
 def test_same_command_repeats_itself_across_the_stage_switch(tmp_path):
     """Seeding in one place: one command run twice gives the same episodes, losses and weights,
     through a wrapping replay buffer, an evaluation and the switch to the place/slice stage; and
-    so does the same command with its updates in the loop's own thread (--update-thread false)."""
+    so does the same command with its updates in a second thread (--update-thread true)."""
     args = ["--num-envs", "2", "--vector", "async", "--curriculum", "pickup,place_slice", "--pickup-steps", "120",
             "--place-slice-steps", "80", "--save-replay", "false", "--save-every", "0", "--average-horizon", "8",
             *TINY, "--buffer-size", "60", "--eval-every", "100", "--eval-splits-pickup", "train",
             "--eval-splits-place-slice", "train"]
     runs = {}
-    for name, extra in (("first", []), ("second", []), ("unthreaded", ["--update-thread", "false"])):
+    for name, extra in (("first", []), ("second", []), ("threaded", ["--update-thread", "true"])):
         _run(["--run-name", name, "--runs-dir", str(tmp_path), *args, *extra])
         rows = [(r["step"], r["tag"], r["value"]) for r in _csv(tmp_path / name / "metrics.csv")
                 if r["tag"].startswith(("charts/episode_", "charts/success", "losses/", "eval"))]
@@ -167,7 +167,7 @@ def test_same_command_repeats_itself_across_the_stage_switch(tmp_path):
     rows1, learner1 = runs["first"]
     stage2 = [r for r in rows1 if int(r[0]) > 120 and r[1] == "losses/td_loss"]
     assert stage2 and any(r[1] == "charts/episode_return" for r in rows1)  # the check covers the second stage
-    for name in ("second", "unthreaded"):
+    for name in ("second", "threaded"):
         rows2, learner2 = runs[name]
         assert rows1 == rows2, name
         for kind in ("online", "target", "averaged"):
