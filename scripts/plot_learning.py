@@ -84,7 +84,11 @@ def main(argv=None) -> None:
     ax.set_ylabel("success rate")
     ax.set_ylim(0, 1.02)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="lower right")
+    if len(drawn) > 6:  # a long legend goes beside the axes, where it hides no curve
+        fig.set_size_inches(10.5, 4.2)
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
+    else:
+        ax.legend(fontsize=7, loc="lower right")
     ax.set_title(args.title or ", ".join(labels), fontsize=9)
     fig.tight_layout()
     fig.savefig(args.out)
