@@ -140,6 +140,11 @@ def evaluate(args, label: str, policy_args: list[str], cache: Path, stamp: dict)
     return label_in_file, results[label_in_file]
 
 
+def result_path(results_dir: Path, name: str, weights: str) -> Path:
+    """Where ``--results`` keeps one row: ``<prefix>_<model>.json``, ``..._averaged.json``."""
+    return results_dir / (f"{name}.json" if weights == "online" else f"{name}_{weights}.json")
+
+
 def kept_rows(results_dir: Path | None, name: str, weights: list[str], train_stamp: dict,
               eval_stamp: dict) -> list[tuple[str, dict, dict]] | None:
     """The rows of ``--results`` for one model, [(label, results, counters)] in ``weights`` order,
@@ -148,9 +153,8 @@ def kept_rows(results_dir: Path | None, name: str, weights: list[str], train_sta
         return None
     rows = []
     for w in weights:
-        path = results_dir / (f"{name}.json" if w == "online" else f"{name}_{w}.json")
         try:
-            saved = json.loads(path.read_text())
+            saved = json.loads(result_path(results_dir, name, w).read_text())
             stamp = saved["stamp"]
             if saved["train"] != train_stamp or {k: stamp.get(k) for k in eval_stamp} != eval_stamp:
                 return None
@@ -163,7 +167,7 @@ def kept_rows(results_dir: Path | None, name: str, weights: list[str], train_sta
 def keep_row(results_dir: Path, name: str, weights: str, train_stamp: dict, cache: Path) -> None:
     """Copy one evaluation cache into ``--results``, with the training settings."""
     saved = json.loads(cache.read_text())
-    path = results_dir / (f"{name}.json" if weights == "online" else f"{name}_{weights}.json")
+    path = result_path(results_dir, name, weights)
     tmp = path.with_name(path.name + ".part")
     tmp.write_text(json.dumps({"train": train_stamp, **saved}, indent=1) + "\n")
     os.replace(tmp, path)
