@@ -257,7 +257,7 @@ def main(argv=None) -> int:
         cmd = train_command(args, model)
         print(f"table3: {model}: " + " ".join(cmd), flush=True)
         returncode, interrupted = run_to_the_end(cmd)
-        if interrupted:
+        if interrupted or returncode == 130:  # 130: train.py stopped on its own Ctrl-C, after saving
             print(f"table3: interrupted while training {model}; its run saved a checkpoint. Rerun the same "
                   "command to continue.", file=sys.stderr)
             return 130
