@@ -395,6 +395,14 @@ class _NullSection:
 _NULL = _NullSection()
 
 
+def run_updates(learner: DoubleDQN, batches: list) -> dict:
+    """One env step's updates, in order; the last one's losses ({} for none)."""
+    losses = {}
+    for batch in batches:
+        losses = learner.update(batch)
+    return losses
+
+
 class UpdateThread:
     """Runs the learner's updates in one background thread, one env step's worth at a time.
 
@@ -410,16 +418,10 @@ class UpdateThread:
                                        initializer=torch.set_num_threads, initargs=(torch_threads,))
         self.future = None
 
-    def _run(self, batches: list) -> dict:
-        losses = {}
-        for batch in batches:
-            losses = self.learner.update(batch)
-        return losses
-
     def submit(self, batches: list) -> None:
         if self.future is not None:
             raise RuntimeError("UpdateThread.submit: the previous updates were not waited for")
-        self.future = self.pool.submit(self._run, batches)
+        self.future = self.pool.submit(run_updates, self.learner, batches)
 
     def wait(self) -> dict | None:
         """The losses of the updates submitted last (None if none are pending); re-raises their error."""
@@ -606,9 +608,9 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
                     batches.append(batch_to_torch(sample, device))
             if batches and updater is not None:
                 updater.submit(batches)  # waited for below, after the env step and the replay writes
-            for batch in batches if updater is None else ():
+            elif batches:
                 with prof.section("update"):
-                    last_losses = learner.update(batch)
+                    last_losses = run_updates(learner, batches)
             with prof.section("env"):
                 next_obs, reward, terminated, truncated, info = envs.step_wait() if can_overlap else envs.step(actions)
             with prof.section("replay_add"):
