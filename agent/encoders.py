@@ -11,6 +11,16 @@ Two conv stacks are offered, both ending in a 7x7 map for an 84x84 input:
 Images are converted to float in [0, 1] and fed in channels_last (NHWC)
 memory layout, which is what a permuted (B, H, W, 3) tensor already is, so the
 conversion costs no copy; conv weights are kept channels_last as well.
+
+The first convolution (8x8, stride 4) runs *folded* along the width: the frame's
+(B, 84, 84, 3) bytes are read, without a copy, as a (B, 84, 21, 12) image whose 12
+channels are 4 neighbouring pixels' RGB, and the 8x8 kernel is rearranged into an
+8x2 one over those 12 channels with stride (4, 1). It is the same convolution (each
+output sums the same products), the parameters keep the usual (32, 3, 8, 8) shape,
+and a strided 3-channel convolution, the slowest layer of the stack, becomes a
+denser one: about 1.4x faster forward and 2x faster with its weight gradient on
+this project's CPUs (``scripts/bench_update.py`` has a row without it). Set an
+encoder's ``fold`` to 1 to run it plainly.
 """
 
 from __future__ import annotations
@@ -54,16 +64,51 @@ class ConvEncoder(nn.Module):
         self.fc = nn.Linear(self.flat_dim, features)
         self.features = features
         self.conv.to(memory_format=torch.channels_last)
+        first = stack[0]
+        # width fold of the first conv: its stride, where the kernel and the image tile by it
+        self.fold = first[2] if first[2] > 1 and first[1] % first[2] == 0 and image_size % first[2] == 0 else 1
 
-    @staticmethod
-    def preprocess(rgb: torch.Tensor) -> torch.Tensor:
-        """uint8 (B, H, W, 3) -> float (B, 3, H, W) in [0, 1], channels_last layout."""
-        x = rgb.permute(0, 3, 1, 2).to(torch.float32).mul_(1.0 / 255.0)
+    # The first conv, folded along the width by ``fold`` (module docstring).
+    def fold_frames(self, frames: torch.Tensor) -> torch.Tensor:
+        """(B, H, W, C) frames (any dtype) -> the first conv's input (B, fold * C, H, W / fold),
+        channels_last: a view of contiguous frames, no copy. Channel ``dx * C + c`` of column
+        ``j`` is channel c of pixel column ``fold * j + dx``."""
+        b, h, w, c = frames.shape
+        return frames.reshape(b, h, w // self.fold, self.fold * c).permute(0, 3, 1, 2)
+
+    def fold_weight(self, weight: torch.Tensor) -> torch.Tensor:
+        """The first conv's (O, C, kh, kw) weight as the folded conv's (O, fold * C, kh, kw / fold)
+        (differentiable; channels_last): input channel ``dx * C + c``, kernel column kj hold the
+        weight of channel c at kernel column ``fold * kj + dx``."""
+        o, c, kh, kw = weight.shape
+        f = self.fold
+        return (weight.reshape(o, c, kh, kw // f, f).permute(0, 4, 1, 2, 3).reshape(o, f * c, kh, kw // f)
+                .contiguous(memory_format=torch.channels_last))
+
+    def _convs(self) -> list[nn.Conv2d]:
+        return [m for m in self.conv if isinstance(m, nn.Conv2d)]
+
+    def _run_convs(self, x: torch.Tensor, params: list[torch.Tensor]) -> torch.Tensor:
+        """The conv stack on ``preprocess``/``lowp_input`` output, with ``params`` = (weight, bias)
+        per conv, the first weight already folded (``fold_weight``) where ``fold > 1``."""
+        for i, conv in enumerate(self._convs()):
+            stride = (conv.stride[0], 1) if i == 0 and self.fold > 1 else conv.stride
+            x = torch.relu_(F.conv2d(x, params[2 * i], params[2 * i + 1], stride))
+        return x
+
+    def preprocess(self, rgb: torch.Tensor) -> torch.Tensor:
+        """uint8 (B, H, W, 3) -> float in [0, 1], channels_last: the first conv's input, (B, 3, H, W),
+        or folded (``fold_frames``) where ``fold > 1``."""
+        x = self.fold_frames(rgb) if self.fold > 1 else rgb.permute(0, 3, 1, 2)
+        x = x.to(torch.float32).mul_(1.0 / 255.0)
         return x.contiguous(memory_format=torch.channels_last)
 
     def conv_map(self, rgb: torch.Tensor) -> torch.Tensor:
         """Last conv feature map (B, C, h, w) after ReLU."""
-        return self.conv(self.preprocess(rgb))
+        params = [t for m in self._convs() for t in (m.weight, m.bias)]
+        if self.fold > 1:
+            params[0] = self.fold_weight(params[0])
+        return self._run_convs(self.preprocess(rgb), params)
 
     def project(self, fmap: torch.Tensor) -> torch.Tensor:
         """Feature map (B, C, h, w) -> e_obs (B, features).
@@ -85,25 +130,24 @@ class ConvEncoder(nn.Module):
         channels_last kept), in the order ``conv_map_lowp`` and ``forward_lowp`` read them. The
         first conv's weight carries the 1/255 of ``preprocess``, so the pixels enter as they are
         (``lowp_input``: integers to 255 are exact in bfloat16)."""
-        params = [t for m in self.conv if isinstance(m, nn.Conv2d) for t in (m.weight, m.bias)]
+        params = [t for m in self._convs() for t in (m.weight, m.bias)]
         params[0] = params[0] * (1.0 / 255.0)
+        if self.fold > 1:
+            params[0] = self.fold_weight(params[0])
         return [t.to(dtype) for t in params + [self.fc.weight, self.fc.bias]]
 
-    @staticmethod
-    def lowp_input(rgb: torch.Tensor, dtype: torch.dtype = torch.bfloat16) -> torch.Tensor:
-        """uint8 (B, H, W, 3) -> (B, 3, H, W) of ``dtype``, channels_last, unscaled (0..255): the
-        input of ``conv_map_lowp``, which passes already converted frames through, so that two
-        networks reading the same frames convert them once."""
-        return rgb.permute(0, 3, 1, 2).to(dtype).contiguous(memory_format=torch.channels_last)
+    def lowp_input(self, rgb: torch.Tensor, dtype: torch.dtype = torch.bfloat16) -> torch.Tensor:
+        """uint8 (B, H, W, 3) -> the first conv's input (as ``preprocess``) in ``dtype``,
+        channels_last, unscaled (0..255): the input of ``conv_map_lowp``, which passes already
+        converted frames through, so that two networks reading the same frames convert them once."""
+        x = self.fold_frames(rgb) if self.fold > 1 else rgb.permute(0, 3, 1, 2)
+        return x.to(dtype).contiguous(memory_format=torch.channels_last)
 
     def conv_map_lowp(self, rgb: torch.Tensor, weights: list[torch.Tensor]) -> torch.Tensor:
         """``conv_map`` computed in the dtype of ``weights`` (from ``lowp_weights``); the map keeps
         it. ``rgb``: uint8 frames, or ``lowp_input`` of them in that dtype."""
         x = self.lowp_input(rgb, weights[0].dtype) if rgb.dtype == torch.uint8 else rgb
-        convs = [m for m in self.conv if isinstance(m, nn.Conv2d)]
-        for i, conv in enumerate(convs):
-            x = torch.relu_(F.conv2d(x, weights[2 * i], weights[2 * i + 1], conv.stride))
-        return x
+        return self._run_convs(x, weights)
 
     def forward_lowp(self, rgb: torch.Tensor, weights: list[torch.Tensor]) -> torch.Tensor:
         """``forward`` computed in the dtype of ``weights``; e_obs is handed back as float32."""

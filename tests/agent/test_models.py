@@ -227,6 +227,49 @@ def test_encode_instructions_of_two_encoders_equals_encoding_apart(bidirectional
         encode_instructions([online, InstructionEncoder(V, 16, bidirectional=not bidirectional)], tokens)
 
 
+def _plain_conv_map(encoder, rgb):
+    """The conv stack written out with torch's conv2d on the unfolded weights, in float64."""
+    x = rgb.permute(0, 3, 1, 2).double() / 255.0
+    for m in encoder.conv:
+        if isinstance(m, torch.nn.Conv2d):
+            x = torch.relu(torch.nn.functional.conv2d(x, m.weight.double(), m.bias.double(), m.stride))
+    return x
+
+
+@pytest.mark.parametrize("encoder", ENCODERS)
+def test_folded_first_conv_is_the_plain_convolution(encoder):
+    """The width-folded first conv reads the frames without a copy and computes the stack's
+    plain convolutions: its map, its gradients and its bfloat16 path match the unfolded ones."""
+    torch.manual_seed(3)
+    enc = model("ours", encoder).encoder
+    assert enc.fold == 4
+    rgb = make_batch(b=3, seed=5)[0]
+    folded = enc.fold_frames(rgb)
+    assert folded.shape == (3, 12, 84, 21) and folded.data_ptr() == rgb.data_ptr()
+    assert folded.is_contiguous(memory_format=torch.channels_last)
+    # channel dx * 3 + c of column j is channel c of pixel column 4 j + dx
+    assert torch.equal(folded[:, 2 * 3 + 1, :, 5], rgb[:, :, 4 * 5 + 2, 1])
+
+    want = _plain_conv_map(enc, rgb)
+    got = enc.conv_map(rgb)
+    torch.testing.assert_close(got.double(), want, rtol=1e-5, atol=1e-6)
+    first = enc._convs()[0].weight
+    (g_folded,) = torch.autograd.grad(got.square().sum(), first)
+    w64 = first.detach().double().requires_grad_(True)
+    x = rgb.permute(0, 3, 1, 2).double() / 255.0
+    y = torch.relu(torch.nn.functional.conv2d(x, w64, enc._convs()[0].bias.double(), 4))
+    for m in enc._convs()[1:]:
+        y = torch.relu(torch.nn.functional.conv2d(y, m.weight.double(), m.bias.double(), m.stride))
+    (g_plain,) = torch.autograd.grad(y.square().sum(), w64)
+    torch.testing.assert_close(g_folded.double(), g_plain, rtol=1e-4, atol=1e-6)
+
+    lowp_folded = enc.forward_lowp(rgb, enc.lowp_weights())
+    enc.fold = 1  # run it plainly
+    torch.testing.assert_close(enc.conv_map(rgb).double(), want, rtol=1e-5, atol=1e-6)
+    assert enc.lowp_input(rgb).shape == (3, 3, 84, 84)
+    torch.testing.assert_close(lowp_folded, enc.forward_lowp(rgb, enc.lowp_weights()), rtol=2e-2, atol=2e-2)
+
+
 @pytest.mark.parametrize("encoder", ENCODERS)
 def test_low_precision_encoder_equals_autocast_and_trains_the_float32_weights(encoder):
     """forward_lowp with weights cast once is what bfloat16 autocast computes on every call, and
