@@ -47,8 +47,40 @@ def _out_size(size: int, stack) -> int:
     return size
 
 
+_CONV_RELU: list = []  # [op or None], probed once
+
+
+def _conv_relu_op():
+    """oneDNN's convolution with the ReLU applied inside it (``torch.ops.mkldnn._convolution_pointwise``,
+    the op torch's compiler emits for CPU inference), or None where this torch build lacks it or
+    it disagrees with conv2d + relu on a probe. Only for passes without autograd: it has no
+    backward."""
+    if not _CONV_RELU:
+        op = None
+        try:
+            cand = torch.ops.mkldnn._convolution_pointwise
+            g = torch.Generator().manual_seed(0)
+            x = torch.rand(2, 12, 16, 8, generator=g).contiguous(memory_format=torch.channels_last)
+            w = torch.randn(4, 12, 4, 2, generator=g).contiguous(memory_format=torch.channels_last)
+            b = torch.randn(4, generator=g)
+            want = torch.relu(F.conv2d(x, w, b, (2, 1)))
+            with torch.no_grad():
+                got = cand(x, w, b, [0, 0], [2, 1], [1, 1], 1, "relu", [], "")
+            op = cand if got.shape == want.shape and torch.allclose(got, want, rtol=1e-4, atol=1e-5) else None
+        except (AttributeError, RuntimeError, TypeError):
+            op = None
+        _CONV_RELU.append(op)
+    return _CONV_RELU[0]
+
+
 class ConvEncoder(nn.Module):
-    """f_CNN: e_obs = ReLU(Linear(flatten(conv(obs)))), obs uint8 (B, 84, 84, 3)."""
+    """f_CNN: e_obs = ReLU(Linear(flatten(conv(obs)))), obs uint8 (B, 84, 84, 3).
+
+    ``fold`` (the first conv's width fold, module docstring) and ``fuse_relu`` (passes without
+    autograd on a CPU run each conv with its ReLU as one oneDNN op, where torch offers it) are
+    plain attributes; set them to 1 / False to run the stack as written (``bench_update.py``)."""
+
+    fuse_relu = True
 
     def __init__(self, stack, features: int, in_channels: int = 3, image_size: int = IMAGE_SIZE):
         super().__init__()
@@ -91,9 +123,15 @@ class ConvEncoder(nn.Module):
     def _run_convs(self, x: torch.Tensor, params: list[torch.Tensor]) -> torch.Tensor:
         """The conv stack on ``preprocess``/``lowp_input`` output, with ``params`` = (weight, bias)
         per conv, the first weight already folded (``fold_weight``) where ``fold > 1``."""
+        fused = self.fuse_relu and x.device.type == "cpu" and not (
+            torch.is_grad_enabled() and (x.requires_grad or any(t.requires_grad for t in params)))
+        op = _conv_relu_op() if fused else None
         for i, conv in enumerate(self._convs()):
             stride = (conv.stride[0], 1) if i == 0 and self.fold > 1 else conv.stride
-            x = torch.relu_(F.conv2d(x, params[2 * i], params[2 * i + 1], stride))
+            if op is not None:  # no autograd: oneDNN applies the ReLU inside the convolution
+                x = op(x, params[2 * i], params[2 * i + 1], [0, 0], list(stride), [1, 1], 1, "relu", [], "")
+            else:
+                x = torch.relu_(F.conv2d(x, params[2 * i], params[2 * i + 1], stride))
         return x
 
     def preprocess(self, rgb: torch.Tensor) -> torch.Tensor:

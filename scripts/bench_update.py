@@ -3,7 +3,9 @@ of 32 from a replay-sized pool of random frames, medians of repeated blocks, for
 encoders, the instruction recurrence (nn.GRU, or agent.rnn with its compiled kernel or its torch
 implementation), the bfloat16 CNN on and off, the loss as ``DoubleDQN.loss`` computes it
 (shared passes) or written out pass by pass, train.py's default with its averaged weights, and
-the default with the first convolution run plainly instead of folded (``ConvEncoder.fold``).
+the default without the CNN's shortcuts: the first convolution folded along the width
+(``ConvEncoder.fold``) and the no-grad passes' convolutions fused with their ReLU
+(``ConvEncoder.fuse_relu``), one or both off.
 
     python scripts/bench_update.py                       # Nature CNN, 2 torch threads
     python scripts/bench_update.py --encoder small --threads 1
@@ -66,14 +68,15 @@ RECURRENCES = ("nn.GRU", "torch", "c")  # "torch" and "c": agent.rnn with KITCHE
 
 
 def build(opts, text_encoder: str, recurrence: str, amp: bool, null: bool, by_passes: bool = False,
-          average: bool = False, fold: bool = True) -> DoubleDQN:
+          average: bool = False, cnn: str = "fold+fuse") -> DoubleDQN:
     torch.manual_seed(0)
     cfg = ModelConfig(opts.model, num_objects=29, vocab_size=opts.vocab, encoder=opts.encoder, text_encoder=text_encoder)
     learner = DoubleDQN(cfg, lr=2.5e-4, amp_bf16=amp and not null, average_horizon=AVERAGE_HORIZON if average else 0)
     for net in (learner.online, learner.target):
         net.text.use_recurrence = recurrence != "nn.GRU"
-        if not fold:
-            net.encoder.fold = 1
+        if not null:
+            net.encoder.fold = net.encoder.fold if "fold" in cnn else 1
+            net.encoder.fuse_relu = "fuse" in cnn
         if null:
             net.encoder = _NullEncoder(cfg.cnn_features)
     if null:
@@ -95,16 +98,21 @@ def main() -> None:
     p.add_argument("--vocab", type=int, default=145)
     p.add_argument("--rounds", type=int, default=3, help="interleaved rounds per configuration")
     p.add_argument("--updates", type=int, default=40, help="updates per timed block")
+    p.add_argument("--rows", default="all", choices=("all", "cnn"),
+                   help="all rows, or only the default's (bigru, compiled recurrence) with the CNN's shortcuts on and off")
     opts = p.parse_args()
     torch.set_num_threads(opts.threads)
     rng = np.random.default_rng(0)
     frames = rng.integers(0, 256, (20_000, 84, 84, 3), dtype=np.uint8)
 
-    configs = [(te, rec, amp, null, False, False, True) for null in (False, True) for te in ("gru", "bigru")
+    configs = [(te, rec, amp, null, False, False, "fold+fuse") for null in (False, True) for te in ("gru", "bigru")
                for rec in RECURRENCES for amp in ((True, False) if not null else (False,))]
-    configs += [("bigru", "c", False, null, True, False, True) for null in (False, True)]
-    configs += [("bigru", "c", True, False, False, True, True)]  # train.py's defaults, with the averaged weights
-    configs += [("bigru", "c", amp, False, False, False, False) for amp in (True, False)]  # first conv unfolded
+    configs += [("bigru", "c", False, null, True, False, "fold+fuse") for null in (False, True)]
+    configs += [("bigru", "c", True, False, False, True, "fold+fuse")]  # train.py's defaults, with the averaged weights
+    configs += [("bigru", "c", amp, False, False, False, cnn) for cnn in ("fold", "fuse", "plain")
+                for amp in (True, False)]  # the CNN's shortcuts off
+    if opts.rows == "cnn":
+        configs = [c for c in configs if c[:2] == ("bigru", "c") and not any(c[3:6])]
     learners = {c: build(opts, *c) for c in configs}
     times: dict[tuple, list[float]] = {c: [] for c in configs}
     for c, learner in learners.items():  # warm-up
@@ -122,13 +130,13 @@ def main() -> None:
     print(f"bench_update: model={opts.model} encoder={opts.encoder} threads={opts.threads} batch={opts.batch_size} "
           f"tokens<={opts.tokens} rounds={opts.rounds}x{opts.updates} updates (ms per update, median of rounds)")
     print(f"  {'text':6s} {'recurrence':17s} {'amp_bf16':8s} {'encoder':12s} {'loss':8s} {'average':8s} "
-          f"{'conv1':8s} {'ms':>6s}  rounds")
+          f"{'cnn':9s} {'ms':>6s}  rounds")
     for c in configs:
-        te, rec, amp, null, by_passes, average, fold = c
+        te, rec, amp, null, by_passes, average, cnn = c
         label = rec if rec == "nn.GRU" else f"agent.rnn ({rec})"
         print(f"  {te:6s} {label:17s} {'on' if amp else 'off':8s} "
               f"{'null' if null else opts.encoder:12s} {'passes' if by_passes else 'shared':8s} "
-              f"{'on' if average else 'off':8s} {'-' if null else 'folded' if fold else 'plain':8s} "
+              f"{'on' if average else 'off':8s} {'-' if null else cnn:9s} "
               f"{statistics.median(times[c]):6.1f}  "
               + " ".join(f"{t:.1f}" for t in times[c]))
 

@@ -271,6 +271,29 @@ def test_folded_first_conv_is_the_plain_convolution(encoder):
 
 
 @pytest.mark.parametrize("encoder", ENCODERS)
+def test_fused_conv_relu_without_autograd_equals_the_plain_stack(encoder):
+    """Passes without autograd run each conv with its ReLU as one oneDNN op (present in this
+    torch build): the same maps, float32 and bfloat16, as the stack with autograd on."""
+    from agent.encoders import _conv_relu_op
+
+    assert _conv_relu_op() is not None
+    enc = model("ours", encoder).encoder
+    rgb = make_batch(b=4, seed=9)[0]
+    weights = enc.lowp_weights()
+    want, want_lowp = enc.conv_map(rgb), enc.conv_map_lowp(rgb, weights)  # autograd on: conv2d + relu
+    assert want.requires_grad and want_lowp.requires_grad
+    with torch.no_grad():
+        got, got_lowp = enc.conv_map(rgb), enc.conv_map_lowp(rgb, weights)
+        enc.fuse_relu = False
+        plain = enc.conv_map(rgb)
+    torch.testing.assert_close(got, want.detach(), rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(got, plain, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(got_lowp.float(), want_lowp.detach().float(), rtol=1e-2, atol=1e-2)
+    assert got.is_contiguous(memory_format=torch.channels_last) and got.dtype == torch.float32
+    assert got_lowp.dtype == torch.bfloat16
+
+
+@pytest.mark.parametrize("encoder", ENCODERS)
 def test_low_precision_encoder_equals_autocast_and_trains_the_float32_weights(encoder):
     """forward_lowp with weights cast once is what bfloat16 autocast computes on every call, and
     its gradients reach the float32 master weights."""
