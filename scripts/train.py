@@ -520,13 +520,18 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
         save_checkpoint(ckpt_path, {
             "learner": learner.state_dict(), "counters": dict(counters), "epsilon": epsilon,
             "rng": capture_rng(rng), "config": dataclasses.asdict(args), "model_config": dataclasses.asdict(model_cfg),
+            "recent": {"returns": [float(r) for r in recent_returns], "success": [bool(x) for x in recent_success]},
         })
 
     total_budget = sum(stage_budget(args, s) for s in stages)
     done_before = sum(stage_budget(args, s) for s in stages[:counters["stage"]]) + counters["stage_steps"]
     bar = tqdm(total=total_budget, initial=min(done_before, total_budget), disable=not args.progress,
                dynamic_ncols=True, unit="step", smoothing=0.05)
-    recent_returns, recent_success = deque(maxlen=100), deque(maxlen=100)
+    # The last 100 training episodes, for charts/success_rate; a resumed run carries them on
+    # (checkpoints from before they were saved start empty).
+    recent = (checkpoint or {}).get("recent", {})
+    recent_returns = deque((float(r) for r in recent.get("returns", ())), maxlen=100)
+    recent_success = deque((bool(x) for x in recent.get("success", ())), maxlen=100)
     speed = deque(maxlen=64)  # (time, env_steps, updates)
     eval_results: dict[str, float] = {}
     last_losses: dict[str, float] = {}

@@ -115,6 +115,9 @@ def test_train_curriculum_then_resume(tmp_path):
     assert all(int(r["step"]) >= c1["env_steps"] for r in rows2[len(rows):])
     saved = torch.load(run / "checkpoint.pt", weights_only=True)
     assert saved["config"]["n_step"] == 2 and saved["config"]["place_slice_steps"] == 120
+    # The last-100 window behind charts/success_rate carried on through the resume.
+    assert c1["episodes"] > 0 and len(saved["recent"]["success"]) == min(100, c2["episodes"])
+    assert len(saved["recent"]["returns"]) == len(saved["recent"]["success"])
     assert saved["config"]["average_horizon"] == 8 and "averaged" in saved["learner"]  # kept on resume
 
 
