@@ -18,9 +18,9 @@ channels are 4 neighbouring pixels' RGB, and the 8x8 kernel is rearranged into a
 8x2 one over those 12 channels with stride (4, 1). It is the same convolution (each
 output sums the same products), the parameters keep the usual (32, 3, 8, 8) shape,
 and a strided 3-channel convolution, the slowest layer of the stack, becomes a
-denser one: about 1.4x faster forward and 2x faster with its weight gradient on
-this project's CPUs (``scripts/bench_update.py`` has a row without it). Set an
-encoder's ``fold`` to 1 to run it plainly.
+denser 12-channel one (the README's "Measured training speed" has what it gains;
+``scripts/bench_update.py --rows cnn`` times it on and off). Set an encoder's
+``fold`` to 1 to run it plainly.
 """
 
 from __future__ import annotations
