@@ -78,7 +78,8 @@ class ConvEncoder(nn.Module):
 
     ``fold`` (the first conv's width fold, module docstring) and ``fuse_relu`` (passes without
     autograd on a CPU run each conv with its ReLU as one oneDNN op, where torch offers it) are
-    plain attributes; set them to 1 / False to run the stack as written (``bench_update.py``)."""
+    plain attributes; set them to 1 / False to run the stack as written (``bench_update.py``), before
+    any low-precision weights are cast (``lowp_weights`` folds the first one)."""
 
     fuse_relu = True
 
@@ -120,6 +121,20 @@ class ConvEncoder(nn.Module):
     def _convs(self) -> list[nn.Conv2d]:
         return [m for m in self.conv if isinstance(m, nn.Conv2d)]
 
+    def _conv_params(self, first_scale: float | None = None) -> list[torch.Tensor]:
+        """(weight, bias) of every conv, in order, the first weight times ``first_scale`` (if
+        given) and folded where ``fold > 1``: what ``_run_convs`` reads."""
+        params = [t for m in self._convs() for t in (m.weight, m.bias)]
+        if first_scale is not None:
+            params[0] = params[0] * first_scale
+        if self.fold > 1:
+            params[0] = self.fold_weight(params[0])
+        return params
+
+    def _first_input(self, rgb: torch.Tensor) -> torch.Tensor:
+        """uint8 (B, H, W, 3) -> the first conv's input layout (a view): folded, or (B, 3, H, W)."""
+        return self.fold_frames(rgb) if self.fold > 1 else rgb.permute(0, 3, 1, 2)
+
     def _run_convs(self, x: torch.Tensor, params: list[torch.Tensor]) -> torch.Tensor:
         """The conv stack on ``preprocess``/``lowp_input`` output, with ``params`` = (weight, bias)
         per conv, the first weight already folded (``fold_weight``) where ``fold > 1``."""
@@ -137,16 +152,12 @@ class ConvEncoder(nn.Module):
     def preprocess(self, rgb: torch.Tensor) -> torch.Tensor:
         """uint8 (B, H, W, 3) -> float in [0, 1], channels_last: the first conv's input, (B, 3, H, W),
         or folded (``fold_frames``) where ``fold > 1``."""
-        x = self.fold_frames(rgb) if self.fold > 1 else rgb.permute(0, 3, 1, 2)
-        x = x.to(torch.float32).mul_(1.0 / 255.0)
+        x = self._first_input(rgb).to(torch.float32).mul_(1.0 / 255.0)
         return x.contiguous(memory_format=torch.channels_last)
 
     def conv_map(self, rgb: torch.Tensor) -> torch.Tensor:
         """Last conv feature map (B, C, h, w) after ReLU."""
-        params = [t for m in self._convs() for t in (m.weight, m.bias)]
-        if self.fold > 1:
-            params[0] = self.fold_weight(params[0])
-        return self._run_convs(self.preprocess(rgb), params)
+        return self._run_convs(self.preprocess(rgb), self._conv_params())
 
     def project(self, fmap: torch.Tensor) -> torch.Tensor:
         """Feature map (B, C, h, w) -> e_obs (B, features).
@@ -168,18 +179,14 @@ class ConvEncoder(nn.Module):
         channels_last kept), in the order ``conv_map_lowp`` and ``forward_lowp`` read them. The
         first conv's weight carries the 1/255 of ``preprocess``, so the pixels enter as they are
         (``lowp_input``: integers to 255 are exact in bfloat16)."""
-        params = [t for m in self._convs() for t in (m.weight, m.bias)]
-        params[0] = params[0] * (1.0 / 255.0)
-        if self.fold > 1:
-            params[0] = self.fold_weight(params[0])
+        params = self._conv_params(first_scale=1.0 / 255.0)
         return [t.to(dtype) for t in params + [self.fc.weight, self.fc.bias]]
 
     def lowp_input(self, rgb: torch.Tensor, dtype: torch.dtype = torch.bfloat16) -> torch.Tensor:
         """uint8 (B, H, W, 3) -> the first conv's input (as ``preprocess``) in ``dtype``,
         channels_last, unscaled (0..255): the input of ``conv_map_lowp``, which passes already
         converted frames through, so that two networks reading the same frames convert them once."""
-        x = self.fold_frames(rgb) if self.fold > 1 else rgb.permute(0, 3, 1, 2)
-        return x.to(dtype).contiguous(memory_format=torch.channels_last)
+        return self._first_input(rgb).to(dtype).contiguous(memory_format=torch.channels_last)
 
     def conv_map_lowp(self, rgb: torch.Tensor, weights: list[torch.Tensor]) -> torch.Tensor:
         """``conv_map`` computed in the dtype of ``weights`` (from ``lowp_weights``); the map keeps
