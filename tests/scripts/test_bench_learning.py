@@ -1,0 +1,70 @@
+"""scripts/bench_learning.py: a real (tiny) training through train.py, stopped by its step budget
+or by the wall-clock budget, then evaluate.py on its checkpoint."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+ROOT = Path(__file__).resolve().parents[2]
+SCRIPT = ROOT / "scripts" / "bench_learning.py"
+TINY = ["--train-arg=--buffer-size=2000", "--train-arg=--learning-starts=40", "--train-arg=--batch-size=8",
+        "--train-arg=--max-steps=15", "--train-arg=--torch-threads=1", "--train-arg=--eval-every=0",
+        "--train-arg=--average-horizon=8", "--train-arg=--num-envs=2", "--episodes", "1", "--eval-max-steps", "10"]
+
+
+def _bench(args, timeout=600):
+    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
+    return subprocess.run([sys.executable, str(SCRIPT), *args], cwd=ROOT, env=env, capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def _check_report(report, ended):
+    assert report["ended"] == ended and report["env_steps"] > 0 and report["wall_s"] > 0
+    assert set(report["success"]) == {"online", "averaged"}  # the run keeps an average
+    for weights, row in report["success"].items():
+        assert set(row) == {"pickup / seen desc", "pickup / unseen desc"}
+        for column, value in row.items():
+            assert 0.0 <= value <= 1.0
+            assert report["met"][weights][column] == (value >= report["targets"][column])
+
+
+def test_a_run_that_reaches_its_step_budget_is_evaluated(tmp_path):
+    out = tmp_path / "report.json"
+    r = _bench(["--minutes", "10", "--pickup-steps", "120", "--runs-dir", str(tmp_path), "--run-name", "b",
+                "--json", str(out), *TINY])
+    assert r.returncode == 0, r.stderr[-3000:]
+    report = json.loads(out.read_text())
+    _check_report(report, "reached --pickup-steps")
+    assert report["env_steps"] >= 120
+    counters = torch.load(tmp_path / "b" / "checkpoint.pt", map_location="cpu", weights_only=True)["counters"]
+    assert counters["env_steps"] == report["env_steps"]
+    assert "held-out desc" in r.stdout and "online" in r.stdout and "averaged" in r.stdout
+    # a second benchmark into the same run folder is refused, and the first run is left as it was
+    again = _bench(["--minutes", "1", "--runs-dir", str(tmp_path), "--run-name", "b", *TINY])
+    assert again.returncode != 0 and "exists" in again.stderr and str(tmp_path / "b") in again.stderr
+    assert (tmp_path / "b" / "checkpoint.pt").is_file()
+
+
+def test_the_time_limit_stops_the_training_with_a_save(tmp_path):
+    out = tmp_path / "report.json"
+    r = _bench(["--minutes", "1", "--pickup-steps", "1000000", "--runs-dir", str(tmp_path), "--run-name", "t",
+                "--json", str(out), *TINY])
+    assert r.returncode == 0, r.stderr[-3000:]
+    report = json.loads(out.read_text())
+    _check_report(report, "time limit")
+    assert report["env_steps"] < 1_000_000 and report["wall_s"] >= 60
+    assert "Ctrl-C: saving a checkpoint" in r.stderr
+
+
+@pytest.mark.parametrize("bad, message", [(["--minutes", "0"], "--minutes must be a positive"),
+                                          (["--minutes", "nan"], "--minutes must be a positive"),
+                                          (["--episodes", "0"], "must be positive")])
+def test_bad_arguments_are_refused(bad, message, tmp_path):
+    r = _bench([*bad, "--runs-dir", str(tmp_path)], timeout=60)
+    assert r.returncode == 2 and message in r.stderr, r.stderr
+    assert not any(tmp_path.iterdir())
