@@ -88,8 +88,7 @@ def train_for(cmd: list[str], seconds: float) -> tuple[int, str, float]:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    run_dir = ROOT / args.runs_dir / args.run_name if not Path(args.runs_dir).is_absolute() \
-        else Path(args.runs_dir) / args.run_name
+    run_dir = ROOT / args.runs_dir / args.run_name  # train.py runs in ROOT; an absolute --runs-dir stays as given
     if run_dir.exists():
         raise SystemExit(f"bench_learning: {run_dir} exists; a benchmark trains from scratch: pass another "
                          f"--run-name, or remove that folder")

@@ -23,6 +23,14 @@ def _bench(args, timeout=600):
                           text=True, timeout=timeout)
 
 
+def _bench_report(tmp_path, name, args):
+    """Run the benchmark into tmp_path/name with --json; (completed process, report)."""
+    out = tmp_path / f"{name}.json"
+    r = _bench([*args, "--runs-dir", str(tmp_path), "--run-name", name, "--json", str(out), *TINY])
+    assert r.returncode == 0, r.stderr[-3000:]
+    return r, json.loads(out.read_text())
+
+
 def _check_report(report, ended):
     assert report["ended"] == ended and report["env_steps"] > 0 and report["wall_s"] > 0
     assert set(report["success"]) == {"online", "averaged"}  # the run keeps an average
@@ -34,11 +42,7 @@ def _check_report(report, ended):
 
 
 def test_a_run_that_reaches_its_step_budget_is_evaluated(tmp_path):
-    out = tmp_path / "report.json"
-    r = _bench(["--minutes", "10", "--pickup-steps", "120", "--runs-dir", str(tmp_path), "--run-name", "b",
-                "--json", str(out), *TINY])
-    assert r.returncode == 0, r.stderr[-3000:]
-    report = json.loads(out.read_text())
+    r, report = _bench_report(tmp_path, "b", ["--minutes", "10", "--pickup-steps", "120"])
     _check_report(report, "reached --pickup-steps")
     assert report["env_steps"] >= 120
     counters = torch.load(tmp_path / "b" / "checkpoint.pt", map_location="cpu", weights_only=True)["counters"]
@@ -51,11 +55,7 @@ def test_a_run_that_reaches_its_step_budget_is_evaluated(tmp_path):
 
 
 def test_the_time_limit_stops_the_training_with_a_save(tmp_path):
-    out = tmp_path / "report.json"
-    r = _bench(["--minutes", "1", "--pickup-steps", "1000000", "--runs-dir", str(tmp_path), "--run-name", "t",
-                "--json", str(out), *TINY])
-    assert r.returncode == 0, r.stderr[-3000:]
-    report = json.loads(out.read_text())
+    r, report = _bench_report(tmp_path, "t", ["--minutes", "1", "--pickup-steps", "1000000"])
     _check_report(report, "time limit")
     assert report["env_steps"] < 1_000_000 and report["wall_s"] >= 60
     assert "Ctrl-C: saving a checkpoint" in r.stderr
