@@ -92,3 +92,44 @@ class KitchenEnv(gym.Env):
             self._video.close()
             self._video = None
         self.core.close()
+
+
+class PickupNameSwap(gym.Wrapper):
+    """A training-time augmentation of the pickup tasks' language. With probability ``p`` an
+    episode of "pickup X" is described by one of ``language.renamed_pickup_descriptions(X)``,
+    the 40 training descriptions of the 10 pickup tasks with their object renamed to X, instead
+    of one of X's own four. Reward and termination stay X's: only the words that describe the
+    task change, so what the agent can learn from them is that the object's name, not the rest
+    of the sentence, says what to pick up. Only training text is used, so the held-out
+    descriptions stay unseen.
+
+    The wrapper draws the episode's task itself (uniformly over the env's task types, as the env
+    does) from its own generator, seeded from ``reset(seed=...)``, so a seeded run repeats
+    itself. Place and slice episodes, and resets given a task or an instruction, pass through.
+    Only for envs of the ``train`` split."""
+
+    def __init__(self, env: gym.Env, p: float):
+        super().__init__(env)
+        if isinstance(p, bool) or not isinstance(p, (int, float)) or not 0.0 <= p <= 1.0:
+            raise ValueError(f"PickupNameSwap: p must be a probability in [0, 1]; got {p!r}")
+        core = getattr(env.unwrapped, "core", None)
+        if not isinstance(core, KitchenCore):
+            raise TypeError(f"PickupNameSwap wraps a kitchen_mj Kitchen env; got {env.unwrapped!r}")
+        if core.split != "train":
+            raise ValueError(f"PickupNameSwap is for the train split, whose descriptions it renames; got "
+                             f"split {core.split!r}, whose descriptions must stay as they are")
+        self.p = float(p)
+        self.tasks = tuple(t.name for t in core.choices)
+        self.rng = np.random.default_rng()
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if seed is not None:
+            self.rng = np.random.default_rng([seed, 0x5A4D])
+        options = dict(options or {})
+        if "task" not in options and "instruction" not in options:
+            options["task"] = self.tasks[self.rng.integers(len(self.tasks))]
+            verb, _, obj = options["task"].partition(" ")
+            if verb == "pickup" and self.rng.random() < self.p:
+                pool = language.renamed_pickup_descriptions(obj)
+                options["instruction"] = pool[self.rng.integers(len(pool))]
+        return self.env.reset(seed=seed, options=options)

@@ -47,6 +47,9 @@ __all__ = [
     "default_vocabulary",
     "CHARSET",
     "sanitize",
+    "PICKUP_OBJECT_NAMES",
+    "rename_pickup_object",
+    "renamed_pickup_descriptions",
 ]
 
 PAD, UNK = 0, 1
@@ -332,3 +335,52 @@ def sanitize(text: str, max_chars: int) -> str:
     # fold accents first ("café" -> "cafe"), then blank whatever is left outside the charset
     folded = "".join(c for c in unicodedata.normalize("NFKD", text) if not unicodedata.combining(c))
     return "".join(c if c in allowed else " " for c in folded[: int(max_chars)])
+
+
+# --------------------------------------------------------------------------
+# Object-name swaps (a training-time augmentation of the pickup descriptions)
+# --------------------------------------------------------------------------
+
+#: How the descriptions name each pickup task's object: (pattern of its mentions, the name put in
+#: when another description is renamed to it). "knife" alone is the kitchen knife; the butter
+#: knife is always "butter knife".
+PICKUP_OBJECT_NAMES: Mapping[str, tuple[str, str]] = {
+    "apple": (r"apple", "apple"),
+    "bread": (r"loaf of bread|bread", "bread"),
+    "butterknife": (r"butter knife", "butter knife"),
+    "knife": (r"(?<!butter )knife", "knife"),
+    "lettuce": (r"lettuce", "lettuce"),
+    "plate": (r"plate", "plate"),
+    "pot": (r"pot", "pot"),
+    "potato": (r"potato", "potato"),
+    "spoon": (r"spoon", "spoon"),
+    "tomato": (r"tomato", "tomato"),
+}
+
+
+def rename_pickup_object(text: str, old: str, new: str) -> str:
+    """``text``, a description of "pickup <old>", with every mention of that object renamed to
+    ``new`` (both keys of ``PICKUP_OBJECT_NAMES``); other objects' names are left alone. A
+    text that never names ``old`` raises ``ValueError``."""
+    for name in (old, new):
+        if name not in PICKUP_OBJECT_NAMES:
+            raise ValueError(f"unknown pickup object {name!r}; valid: {', '.join(PICKUP_OBJECT_NAMES)}")
+    pattern = rf"\b(?:{PICKUP_OBJECT_NAMES[old][0]})\b"
+    out, n = re.subn(pattern, PICKUP_OBJECT_NAMES[new][1], text, flags=re.IGNORECASE)
+    if n == 0:
+        raise ValueError(f"{text!r} does not name the {old}")
+    return out
+
+
+@functools.lru_cache(maxsize=None)
+def renamed_pickup_descriptions(obj: str) -> tuple[str, ...]:
+    """Every ``train`` description of every pickup task, with its object renamed to ``obj``
+    (the object's own descriptions unchanged): 40 descriptions of "pickup <obj>" made only from
+    training text, so no held-out word or description enters through them."""
+    if obj not in PICKUP_OBJECT_NAMES:
+        raise ValueError(f"unknown pickup object {obj!r}; valid: {', '.join(PICKUP_OBJECT_NAMES)}")
+    out = []
+    for old in sorted(PICKUP_OBJECT_NAMES):
+        for d in descriptions(split="train", task=f"pickup {old}"):
+            out.append(d.text if old == obj else rename_pickup_object(d.text, old, obj))
+    return tuple(out)

@@ -146,6 +146,8 @@ class Args:
     """random actions drawn from: objects (navigation + interactions on the objects in view) | env (the env's info["action_mask"]: what can succeed now)"""
     word_dropout: float = 0.2
     """probability of replacing each word of a sampled instruction with <unk> in updates (trains the <unk> embedding that held-out words map to, and keeps one word from carrying an instruction)"""
+    name_swap: float = 0.0
+    """probability that a pickup training episode is described by another pickup task's training description with its object renamed to this task's (kitchen_mj.envs.PickupNameSwap; 0: off). Only training envs, never evaluation"""
     reset_replay_each_stage: bool = False
     """empty the replay buffer when a new stage starts (default: keep the earlier stage's data)"""
 
@@ -234,6 +236,8 @@ def check_args(args: Args) -> list[str]:
         raise SystemExit(f"--amp-bf16: {err}") from None
     if not 0.0 <= args.word_dropout < 1.0:
         raise SystemExit(f"--word-dropout must be in [0, 1), got {args.word_dropout}")
+    if not 0.0 <= args.name_swap <= 1.0:
+        raise SystemExit(f"--name-swap must be a probability in [0, 1], got {args.name_swap}")
     if args.update_burst < 1:
         raise SystemExit(f"--update-burst must be >= 1, got {args.update_burst}")
     if args.average_horizon != 0 and args.average_horizon < DoubleDQN.AVERAGE_EVERY:
@@ -245,22 +249,25 @@ def check_args(args: Args) -> list[str]:
 
 
 # ------------------------------------------------------------------------ envs
-def _env_thunk(split: str, tasks, max_steps: int, ignore_sigint: bool):
+def _env_thunk(split: str, tasks, max_steps: int, ignore_sigint: bool, name_swap: float = 0.0):
     # Ctrl-C is for the learner, which saves and then closes the workers. (AsyncVectorEnv also
     # calls this thunk once in the learner itself, for the spaces.)
     if ignore_sigint and multiprocessing.parent_process() is not None:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
     import kitchen_mj  # noqa: F401  (registers the env id)
+    from kitchen_mj.envs import PickupNameSwap
 
     kwargs = {"max_steps": max_steps} if max_steps > 0 else {}
-    return gym.make(ENV_ID, split=split, tasks=tasks, **kwargs)
+    env = gym.make(ENV_ID, split=split, tasks=tasks, **kwargs)
+    return PickupNameSwap(env, name_swap) if name_swap > 0 else env
 
 
 def make_envs(args: Args, split: str, tasks) -> gym.vector.VectorEnv:
+    """The training envs (``--name-swap`` applies to these only)."""
     if args.vector == "sync":
-        fns = [functools.partial(_env_thunk, split, tasks, args.max_steps, False)] * args.num_envs
+        fns = [functools.partial(_env_thunk, split, tasks, args.max_steps, False, args.name_swap)] * args.num_envs
         return gym.vector.SyncVectorEnv(fns, autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP)
-    fns = [functools.partial(_env_thunk, split, tasks, args.max_steps, True)] * args.num_envs
+    fns = [functools.partial(_env_thunk, split, tasks, args.max_steps, True, args.name_swap)] * args.num_envs
     # shared_memory=False: gymnasium 1.4 reads a Text space out of shared memory only once, at
     # construction, so with shared memory every batched instruction would stay blank
     # (tests/kitchen_mj/test_vector_env.py shows it). Pipes carry the real instruction.

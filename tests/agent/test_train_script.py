@@ -154,12 +154,13 @@ def test_sigint_saves_before_exit(tmp_path):
 
 def test_same_command_repeats_itself_across_the_stage_switch(tmp_path):
     """Seeding in one place: one command run twice gives the same episodes, losses and weights,
-    through a wrapping replay buffer, an evaluation and the switch to the place/slice stage; and
+    through a wrapping replay buffer, renamed pickup descriptions (--name-swap), an evaluation and
+    the switch to the place/slice stage; and
     so does the same command with its updates in a second thread (--update-thread true)."""
     args = ["--num-envs", "2", "--vector", "async", "--curriculum", "pickup,place_slice", "--pickup-steps", "120",
             "--place-slice-steps", "80", "--save-replay", "false", "--save-every", "0", "--average-horizon", "8",
             *TINY, "--buffer-size", "60", "--eval-every", "100", "--eval-splits-pickup", "train",
-            "--eval-splits-place-slice", "train"]
+            "--eval-splits-place-slice", "train", "--name-swap", "0.5"]
     runs = {}
     for name, extra in (("first", []), ("second", []), ("threaded", ["--update-thread", "true"])):
         _run(["--run-name", name, "--runs-dir", str(tmp_path), *args, *extra])
@@ -179,12 +180,13 @@ def test_same_command_repeats_itself_across_the_stage_switch(tmp_path):
 
 
 @pytest.mark.parametrize("bad", [["--model", "transformer"], ["--curriculum", "slice"], ["--resume"],
-                                 ["--encoder", "resnet"], ["--text-encoder", "lstm"], ["--average-horizon", "3"]])
+                                 ["--encoder", "resnet"], ["--text-encoder", "lstm"], ["--average-horizon", "3"],
+                                 ["--name-swap", "1.5"]])
 def test_bad_arguments_exit_with_a_message(bad):
     proc = subprocess.run([sys.executable, str(SCRIPT), *bad, "--runs-dir", "/nonexistent"], cwd=ROOT,
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode != 0
-    assert re.search(r"--model|--curriculum|--resume|--encoder must|--text-encoder must|--average-horizon must",
+    assert re.search(r"--model|--curriculum|--resume|--encoder must|--text-encoder must|--average-horizon must|--name-swap must",
                      proc.stderr), \
         proc.stderr[-2000:]
 

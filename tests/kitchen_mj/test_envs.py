@@ -469,3 +469,47 @@ def test_episode_record_replays_bit_for_bit(env, make_core, make_expert):
         core.close()
     with pytest.raises(ValueError, match="missing rng_state, actions"):
         KitchenCore.replay({"split": "train", "tasks": []})
+
+
+def test_pickup_name_swap_describes_pickups_with_renamed_training_descriptions():
+    """PickupNameSwap: with p = 1 every pickup episode's instruction is one of the renamed
+    training descriptions of its own task's object, often not one of that task's four; the
+    episode's task (what pays the reward) is the one the text names; a seed repeats the episodes;
+    given options pass through; p = 0 leaves the env's own descriptions."""
+    import re
+
+    from kitchen_mj.envs import PickupNameSwap
+
+    def episodes(p, seed, n=40, tasks="pickup"):
+        e = PickupNameSwap(gymnasium.make("kitchen_mj/Kitchen-v0", tasks=tasks), p)
+        out = [e.reset(seed=seed)[0]["instruction"]]
+        tasks_seen = [e.unwrapped.core.task.name]
+        for _ in range(n - 1):
+            out.append(e.reset()[0]["instruction"])
+            tasks_seen.append(e.unwrapped.core.task.name)
+        return e, list(zip(tasks_seen, out))
+
+    e, eps = episodes(1.0, seed=3)
+    borrowed = 0
+    for task, text in eps:
+        obj = task.split()[1]
+        assert text in language.renamed_pickup_descriptions(obj), (task, text)
+        assert re.search(rf"\b(?:{language.PICKUP_OBJECT_NAMES[obj][0]})\b", text, re.IGNORECASE)
+        borrowed += text not in {d.text for d in language.descriptions(split="train", task=task)}
+    assert borrowed >= 25 and len({t for t, _ in eps}) >= 6
+    assert episodes(1.0, seed=3)[1] == eps and episodes(1.0, seed=4)[1] != eps
+    obs, _ = e.reset(options={"task": "pickup pot", "instruction": "Take the pot."})
+    assert obs["instruction"] == "Take the pot." and e.unwrapped.core.task.name == "pickup pot"
+    for task, text in episodes(0.0, seed=3, n=20)[1] + episodes(1.0, seed=3, n=20, tasks="place_slice")[1]:
+        assert text in {d.text for d in language.descriptions(split="train", task=task)}, (task, text)
+
+
+@pytest.mark.parametrize("kwargs, p, says", [({"split": "unseen_desc"}, 0.5, "train split"),
+                                             ({}, 1.5, "probability in"), ({}, True, "probability in")])
+def test_pickup_name_swap_refuses_held_out_splits_and_bad_probabilities(kwargs, p, says):
+    from kitchen_mj.envs import PickupNameSwap
+
+    with pytest.raises(ValueError, match=says):
+        PickupNameSwap(gymnasium.make("kitchen_mj/Kitchen-v0", **kwargs), p)
+    with pytest.raises(TypeError, match="wraps a kitchen_mj Kitchen env"):
+        PickupNameSwap(gymnasium.make("CartPole-v1"), 0.5)

@@ -371,3 +371,41 @@ def test_charset_fits_gymnasium_text_space():
     for d in descriptions():
         assert space.contains(d.text)
     assert space.contains(sanitize("ünïcödé 🍎\n" * 50, 200))
+
+
+def test_renamed_pickup_descriptions_name_only_the_new_object_and_use_training_words():
+    """Each pickup object gets all 40 training descriptions of the pickup tasks, its own four
+    unchanged and the others with their object renamed to it; no mention of the old object is
+    left, other objects' names are kept, and every word is in the (training) vocabulary."""
+    import re
+
+    vocab = L.default_vocabulary()
+    names = L.PICKUP_OBJECT_NAMES
+    assert {f"pickup {o}" for o in names} == {t for t in L.TASK_TYPES if t.startswith("pickup ")}
+    for obj, (pattern, _) in names.items():
+        pool = L.renamed_pickup_descriptions(obj)
+        own = [d.text for d in descriptions(split="train", task=f"pickup {obj}")]
+        assert len(pool) == 40 and len(own) == 4 and set(own) <= set(pool)
+        for text in pool:
+            assert re.search(rf"\b(?:{pattern})\b", text, re.IGNORECASE), text
+            assert all(w in vocab for w in L.tokenize(text)), text
+        for old, (old_pattern, _) in names.items():
+            if old != obj:
+                for d in descriptions(split="train", task=f"pickup {old}"):
+                    renamed = L.rename_pickup_object(d.text, old, obj)
+                    assert renamed in pool and not re.search(rf"\b(?:{old_pattern})\b", renamed, re.IGNORECASE)
+    # distractors stay; "knife" alone is the kitchen knife, never the butter knife
+    assert L.rename_pickup_object("Get the leafy lettuce next to the potato.", "lettuce", "tomato") == \
+        "Get the leafy tomato next to the potato."
+    assert L.rename_pickup_object("Get the butter knife near the knife.", "knife", "spoon") == \
+        "Get the butter knife near the spoon."
+    assert L.rename_pickup_object("There is a loaf of bread.", "bread", "butterknife") == "There is a butter knife."
+
+
+def test_rename_pickup_object_refuses_unknown_objects_and_texts_without_the_object():
+    with pytest.raises(ValueError, match="does not name the apple"):
+        L.rename_pickup_object("Pick up the spoon.", "apple", "pot")
+    with pytest.raises(ValueError, match="unknown pickup object 'fork'"):
+        L.rename_pickup_object("Pick up the fork.", "fork", "pot")
+    with pytest.raises(ValueError, match="valid: apple"):
+        L.renamed_pickup_descriptions("pan")
