@@ -2,6 +2,7 @@
 
     python scripts/probe_language.py                                   # gru and bigru, word dropout 0 and 0.2
     python scripts/probe_language.py --text-encoder gru --word-dropout 0 --seeds 20 --per-description
+    python scripts/probe_language.py --word-dropout 0 --name-swap 0,0.8   # with renamed descriptions
     python scripts/probe_language.py --checkpoint runs/A/checkpoint.pt   # a trained agent's reading
 
 A seconds-to-minutes stand-in for a 60-minute RL run, for choosing the text encoder and word
@@ -15,6 +16,10 @@ success can reach with that text pathway (the agent also has to find the object)
 ``--seeds 20`` (other options as default), gru: 0.58 held-out, gru + word dropout 0.2: 0.63, bigru: 0.54,
 bigru + 0.2: 0.67 (s.e. 0.03 each); the 60-minute RL runs of the README got 0.55 (gru) and 0.66
 (bigru + 0.2).
+
+``--name-swap P`` trains as train.py's ``--name-swap P`` describes the episodes: at each step each
+description is, with probability P, renamed to a random pickup object
+(``language.rename_pickup_object``) and labelled with that object. The README has the figures.
 
 ``--checkpoint`` trains nothing: for a trained agent (an attention model), it prints, for every
 pickup description, the word with the most first-subgoal attention and the pickup-able object
@@ -39,18 +44,27 @@ from kitchen_mj import language, world  # noqa: E402
 
 
 def pickup_data(encoder: ObsEncoder):
-    """(tokens, target ids, texts) of the pickup tasks' train and unseen_desc descriptions."""
+    """(tokens, target ids, texts) of the pickup tasks' train and unseen_desc descriptions, and
+    under "renamed" the tokens (D, O, L) of every training description renamed to each pickup
+    object (``language.rename_pickup_object``; its own object: itself) with those objects' ids (O,)."""
     out = {"train": ([], [], []), "unseen_desc": ([], [], [])}
+    objs = sorted(language.PICKUP_OBJECT_NAMES)
+    renamed = []
     for task, descs in language.load_instructions().items():
         if not task.startswith("pickup "):
             continue
-        oid = world.OBJECT_IDS[task.split()[1]]
+        obj = task.split()[1]
         for d in descs:
             tok, ys, texts = out[d.split]
             tok.append(encoder.encode_text(d.text))
-            ys.append(oid)
+            ys.append(world.OBJECT_IDS[obj])
             texts.append(d.text)
-    return {k: (torch.as_tensor(np.stack(t)), torch.as_tensor(y), x) for k, (t, y, x) in out.items()}
+            if d.split == "train":
+                renamed.append([encoder.encode_text(d.text if new == obj else language.rename_pickup_object(d.text, obj, new))
+                                for new in objs])
+    data = {k: (torch.as_tensor(np.stack(t)), torch.as_tensor(y), x) for k, (t, y, x) in out.items()}
+    data["renamed"] = (torch.as_tensor(np.array(renamed)), torch.as_tensor([world.OBJECT_IDS[o] for o in objs]))
+    return data
 
 
 def object_logits(model, tokens: torch.Tensor, with_attention: bool = False):
@@ -63,8 +77,11 @@ def object_logits(model, tokens: torch.Tensor, with_attention: bool = False):
     return (logits, w) if with_attention else logits
 
 
-def fit_text_pathway(text_encoder: str, dropout: float, seed: int, data, vocab_size: int, steps: int, lr: float):
-    """Model "ours" whose text pathway was trained to name the training descriptions' objects."""
+def fit_text_pathway(text_encoder: str, dropout: float, seed: int, data, vocab_size: int, steps: int, lr: float,
+                     name_swap: float = 0.0):
+    """Model "ours" whose text pathway was trained to name the training descriptions' objects.
+    ``name_swap``: at each step, each description is, with this probability, renamed to a random
+    pickup object and labelled with it (what train.py's --name-swap does to the episodes)."""
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     cfg = ModelConfig("ours", num_objects=world.NUM_OBJECTS, vocab_size=vocab_size, encoder="small",
@@ -74,19 +91,27 @@ def fit_text_pathway(text_encoder: str, dropout: float, seed: int, data, vocab_s
                           model.object_embedding) for p in m.parameters()]
     opt = torch.optim.Adam(params, lr=lr)
     x, y, _ = data["train"]
+    renamed, renamed_ids = data["renamed"]
+    rows = torch.arange(len(y))
     for _ in range(steps):
-        tok = x.numpy().copy()
+        tok, target = x.numpy().copy(), y
+        if name_swap > 0:
+            swap = torch.as_tensor(rng.random(len(y)) < name_swap)
+            new = torch.as_tensor(rng.integers(0, len(renamed_ids), len(y)))
+            tok = np.where(swap[:, None].numpy(), renamed[rows, new].numpy(), tok)
+            target = torch.where(swap, renamed_ids[new], y)
         word_dropout({"obs": {"tokens": tok}, "next_obs": {"tokens": tok.copy()}}, dropout, rng)
-        loss = F.cross_entropy(object_logits(model, torch.as_tensor(tok)), y - 1)
+        loss = F.cross_entropy(object_logits(model, torch.as_tensor(tok)), target - 1)
         opt.zero_grad()
         loss.backward()
         opt.step()
     return model.eval(), cfg
 
 
-def probe(text_encoder: str, dropout: float, seed: int, data, vocab_size: int, steps: int, lr: float):
+def probe(text_encoder: str, dropout: float, seed: int, data, vocab_size: int, steps: int, lr: float,
+          name_swap: float = 0.0):
     """Train one text pathway; returns (train accuracy, per-held-out-description hits)."""
-    model, _ = fit_text_pathway(text_encoder, dropout, seed, data, vocab_size, steps, lr)
+    model, _ = fit_text_pathway(text_encoder, dropout, seed, data, vocab_size, steps, lr, name_swap)
     with torch.no_grad():
         x, y, _ = data["train"]
         train_acc = float((object_logits(model, x).argmax(1) == y - 1).float().mean())
@@ -147,6 +172,9 @@ def main(argv=None) -> int:
     p.add_argument("--text-encoder", default=",".join(TEXT_ENCODERS),
                    help=f"comma-separated, of: {', '.join(TEXT_ENCODERS)}")
     p.add_argument("--word-dropout", default="0,0.2", help="comma-separated rates in [0, 1)")
+    p.add_argument("--name-swap", default="0",
+                   help="comma-separated probabilities in [0, 1] of renaming a description to another pickup "
+                        "object at each step (train.py's --name-swap)")
     p.add_argument("--seeds", type=int, default=10, help="runs per setting (seeds 0..n-1)")
     p.add_argument("--steps", type=int, default=600, help="full-batch Adam steps per run")
     p.add_argument("--lr", type=float, default=1e-3)
@@ -166,25 +194,30 @@ def main(argv=None) -> int:
         p.error(f"--word-dropout: expected comma-separated numbers in [0, 1), got {a.word_dropout!r}")
     if any(not 0.0 <= r < 1.0 for r in rates):
         p.error(f"--word-dropout: rates must be in [0, 1), got {a.word_dropout!r}")
+    try:
+        swaps = [float(r) for r in a.name_swap.split(",")]
+    except ValueError:
+        p.error(f"--name-swap: expected comma-separated numbers in [0, 1], got {a.name_swap!r}")
+    if any(not 0.0 <= r <= 1.0 for r in swaps):
+        p.error(f"--name-swap: probabilities must be in [0, 1], got {a.name_swap!r}")
     if a.seeds < 1 or a.steps < 1:
         p.error("--seeds and --steps must be >= 1")
     torch.set_num_threads(1)
     enc = ObsEncoder()
     data = pickup_data(enc)
     texts = data["unseen_desc"][2]
-    print(f"{'text encoder':12s} {'dropout':>7s} {'train':>6s} {'held-out':>9s} {'± s.e.':>7s}  (n = {a.seeds} seeds, "
-          f"{len(data['train'][1])} train / {len(texts)} held-out descriptions)")
-    for e in encoders:
-        for r in rates:
-            runs = [probe(e, r, s, data, len(enc.vocab), a.steps, a.lr) for s in range(a.seeds)]
-            train = np.mean([t for t, _ in runs])
-            held = np.array([h.mean() for _, h in runs])
-            se = held.std(ddof=1) / np.sqrt(len(held)) if len(held) > 1 else float("nan")
-            print(f"{e:12s} {r:7.2f} {train:6.2f} {held.mean():9.2f} {se:7.2f}", flush=True)
-            if a.per_description:
-                per = np.mean([h for _, h in runs], axis=0)
-                for t, v in zip(texts, per):
-                    print(f"    {v:4.2f}  {t}")
+    print(f"{'text encoder':12s} {'dropout':>7s} {'swap':>5s} {'train':>6s} {'held-out':>9s} {'± s.e.':>7s}  "
+          f"(n = {a.seeds} seeds, {len(data['train'][1])} train / {len(texts)} held-out descriptions)")
+    for e, r, sw in ((e, r, sw) for e in encoders for r in rates for sw in swaps):
+        runs = [probe(e, r, s, data, len(enc.vocab), a.steps, a.lr, sw) for s in range(a.seeds)]
+        train = np.mean([t for t, _ in runs])
+        held = np.array([h.mean() for _, h in runs])
+        se = held.std(ddof=1) / np.sqrt(len(held)) if len(held) > 1 else float("nan")
+        print(f"{e:12s} {r:7.2f} {sw:5.2f} {train:6.2f} {held.mean():9.2f} {se:7.2f}", flush=True)
+        if a.per_description:
+            per = np.mean([h for _, h in runs], axis=0)
+            for t, v in zip(texts, per):
+                print(f"    {v:4.2f}  {t}")
     return 0
 
 

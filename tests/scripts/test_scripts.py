@@ -85,16 +85,17 @@ def test_evaluate_selects_columns_by_task_tag_and_refuses_unknown_tags():
 
 def test_probe_language_fits_the_training_descriptions_and_scores_held_out_ones():
     out = run("scripts/probe_language.py", "--seeds", "1", "--steps", "200", "--word-dropout", "0",
-              "--per-description")
+              "--name-swap", "0,0.8", "--per-description")
     rows = [line.split() for line in out.splitlines() if line.split()[:1] in (["gru"], ["bigru"])]
-    assert [r[0] for r in rows] == ["gru", "bigru"]
+    assert [(r[0], r[2]) for r in rows] == [("gru", "0.00"), ("gru", "0.80"), ("bigru", "0.00"), ("bigru", "0.80")]
     for r in rows:
-        train, held = float(r[2]), float(r[3])
-        assert train >= 0.95, out  # 40 descriptions, 10 objects: the text pathway can fit them
+        train, held = float(r[3]), float(r[4])
+        assert train >= 0.95, out  # 40 descriptions, 10 objects: the text pathway can fit them (renamed too)
         assert 0.0 <= held <= 1.0
     per = [line for line in out.splitlines() if line.startswith("    ")]
-    assert len(per) == 20 and all(float(p.split()[0]) in (0.0, 1.0) for p in per)
-    for bad, says in ((["--text-encoder", "lstm"], "valid: gru, bigru"), (["--word-dropout", "1"], "[0, 1)")):
+    assert len(per) == 40 and all(float(p.split()[0]) in (0.0, 1.0) for p in per)
+    for bad, says in ((["--text-encoder", "lstm"], "valid: gru, bigru"), (["--word-dropout", "1"], "[0, 1)"),
+                      (["--name-swap", "2"], "[0, 1]")):
         res = subprocess.run([sys.executable, "scripts/probe_language.py", *bad], cwd=ROOT, capture_output=True,
                              text=True, timeout=60)
         assert res.returncode == 2 and says in res.stderr, res.stderr
