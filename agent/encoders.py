@@ -29,7 +29,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-__all__ = ["ENCODERS", "ConvEncoder", "LowpLinear", "build_encoder"]
+__all__ = ["ENCODERS", "ConvEncoder", "build_encoder"]
 
 # name -> ((out_channels, kernel, stride), ...)
 _STACKS = {
@@ -71,29 +71,6 @@ def _conv_relu_op():
             op = None
         _CONV_RELU.append(op)
     return _CONV_RELU[0]
-
-
-class LowpLinear(torch.autograd.Function):
-    """``F.linear(x, w_lp, b_lp)`` in the low precision of ``x`` and ``w_lp`` (casts of the float32
-    ``weight`` and ``bias``), whose backward hands the float32 master weight and bias their
-    gradients computed in float32 from the low-precision ``x`` and output gradient, instead of
-    a low-precision weight gradient that would be rounded and then cast back. For the
-    projection of 1.6 M weights that is one full-size cast fewer per update, and the weight
-    gradient keeps float32 accuracy. ``w_lp`` and ``b_lp`` take no gradient."""
-
-    @staticmethod
-    def forward(ctx, x, weight, bias, w_lp, b_lp):
-        ctx.save_for_backward(x, w_lp)
-        return F.linear(x, w_lp, b_lp)
-
-    @staticmethod
-    def backward(ctx, grad):
-        x, w_lp = ctx.saved_tensors
-        dx = grad @ w_lp if ctx.needs_input_grad[0] else None
-        g32 = grad.float() if ctx.needs_input_grad[1] or ctx.needs_input_grad[2] else None
-        dw = g32.t() @ x.float() if ctx.needs_input_grad[1] else None
-        db = g32.sum(0) if ctx.needs_input_grad[2] else None
-        return dx, dw, db, None, None
 
 
 class ConvEncoder(nn.Module):
@@ -198,13 +175,12 @@ class ConvEncoder(nn.Module):
     # Low precision (the learner's bfloat16 updates). The weights are cast once per update, or
     # once per target-net copy, and handed in, which is what autocast would do on every call.
     def lowp_weights(self, dtype: torch.dtype = torch.bfloat16) -> list[torch.Tensor]:
-        """The conv and projection weights and biases cast to ``dtype`` (channels_last kept), in the
-        order ``conv_map_lowp`` and ``forward_lowp`` read them. The convs' casts are differentiable;
-        the projection's are not, as ``forward_lowp`` hands its gradients to the float32 weight and
-        bias itself (``LowpLinear``). The first conv's weight carries the 1/255 of ``preprocess``,
-        so the pixels enter as they are (``lowp_input``: integers to 255 are exact in bfloat16)."""
+        """The conv and projection weights and biases cast to ``dtype`` (differentiable casts;
+        channels_last kept), in the order ``conv_map_lowp`` and ``forward_lowp`` read them. The
+        first conv's weight carries the 1/255 of ``preprocess``, so the pixels enter as they are
+        (``lowp_input``: integers to 255 are exact in bfloat16)."""
         params = self._conv_params(first_scale=1.0 / 255.0)
-        return [t.to(dtype) for t in params] + [self.fc.weight.detach().to(dtype), self.fc.bias.detach().to(dtype)]
+        return [t.to(dtype) for t in params + [self.fc.weight, self.fc.bias]]
 
     def lowp_input(self, rgb: torch.Tensor, dtype: torch.dtype = torch.bfloat16) -> torch.Tensor:
         """uint8 (B, H, W, 3) -> the first conv's input (as ``preprocess``) in ``dtype``,
@@ -219,11 +195,10 @@ class ConvEncoder(nn.Module):
         return self._run_convs(x, weights)
 
     def forward_lowp(self, rgb: torch.Tensor, weights: list[torch.Tensor]) -> torch.Tensor:
-        """``forward`` computed in the dtype of ``weights`` (this encoder's ``lowp_weights``); e_obs
-        is handed back as float32. The projection's gradients reach ``fc`` in float32 (``LowpLinear``)."""
+        """``forward`` computed in the dtype of ``weights``; e_obs is handed back as float32."""
         fmap = self.conv_map_lowp(rgb, weights)
         flat = fmap.permute(0, 2, 3, 1).reshape(fmap.shape[0], -1)
-        return torch.relu(LowpLinear.apply(flat, self.fc.weight, self.fc.bias, weights[-2], weights[-1])).float()
+        return torch.relu(F.linear(flat, weights[-2], weights[-1])).float()
 
 
 def build_encoder(name: str, features: int) -> ConvEncoder:

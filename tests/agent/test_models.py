@@ -313,35 +313,6 @@ def test_low_precision_encoder_equals_autocast_and_trains_the_float32_weights(en
         assert p.dtype == torch.float32 and p.grad is not None and p.grad.abs().sum() > 0, pname
 
 
-def test_low_precision_projection_hands_float32_gradients_to_its_master_weights():
-    """LowpLinear runs F.linear in bfloat16, and gives the float32 weight and bias gradients
-    computed in float32 from the bfloat16 input and output gradient: exact to float32 rounding,
-    not to bfloat16's, as plain autograd through a bfloat16 weight would be. x's gradient is
-    the bfloat16 one autograd gives."""
-    from torch.nn import functional as F
-
-    from agent.encoders import LowpLinear
-
-    g = torch.Generator().manual_seed(3)
-    x = torch.randn(32, 300, generator=g).bfloat16().requires_grad_(True)
-    w = torch.randn(64, 300, generator=g).requires_grad_(True)
-    b = torch.randn(64, generator=g).requires_grad_(True)
-    w_lp, b_lp = w.detach().bfloat16(), b.detach().bfloat16()
-    y = LowpLinear.apply(x, w, b, w_lp, b_lp)
-    assert y.dtype == torch.bfloat16 and torch.equal(y, F.linear(x.detach(), w_lp, b_lp))
-    dy = torch.randn(32, 64, generator=g).bfloat16()
-    y.backward(dy)
-    want_w, want_b = dy.double().t() @ x.detach().double(), dy.double().sum(0)
-    assert w.grad.dtype == torch.float32 and b.grad.dtype == torch.float32
-    torch.testing.assert_close(w.grad.double(), want_w, rtol=1e-5, atol=1e-5)
-    torch.testing.assert_close(b.grad.double(), want_b, rtol=1e-5, atol=1e-5)
-    plain_w, plain_x = w_lp.clone().requires_grad_(True), x.detach().clone().requires_grad_(True)
-    F.linear(plain_x, plain_w, b_lp).backward(dy)
-    assert torch.equal(x.grad, plain_x.grad)
-    err, plain_err = (w.grad.double() - want_w).abs().max(), (plain_w.grad.double() - want_w).abs().max()
-    assert plain_err > 100 * err  # a bfloat16 weight gradient is rounded far more coarsely
-
-
 @pytest.mark.parametrize("name", MODEL_NAMES)
 def test_forward_from_image_features_equals_forward_from_pixels(name):
     rgb, tokens, objects, subgoals = make_batch(b=4, seed=8)
