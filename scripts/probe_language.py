@@ -45,7 +45,7 @@ from kitchen_mj import language, world  # noqa: E402
 
 def pickup_data(encoder: ObsEncoder):
     """(tokens, target ids, texts) of the pickup tasks' train and unseen_desc descriptions, and
-    under "renamed" the tokens (D, O, L) of every training description renamed to each pickup
+    under "renamed" the tokens (numpy, (D, O, L)) of every training description renamed to each pickup
     object (``language.rename_pickup_object``; its own object: itself) with those objects' ids (O,)."""
     out = {"train": ([], [], []), "unseen_desc": ([], [], [])}
     objs = sorted(language.PICKUP_OBJECT_NAMES)
@@ -63,7 +63,7 @@ def pickup_data(encoder: ObsEncoder):
                 renamed.append([encoder.encode_text(d.text if new == obj else language.rename_pickup_object(d.text, obj, new))
                                 for new in objs])
     data = {k: (torch.as_tensor(np.stack(t)), torch.as_tensor(y), x) for k, (t, y, x) in out.items()}
-    data["renamed"] = (torch.as_tensor(np.array(renamed)), torch.as_tensor([world.OBJECT_IDS[o] for o in objs]))
+    data["renamed"] = (np.array(renamed), torch.as_tensor([world.OBJECT_IDS[o] for o in objs]))
     return data
 
 
@@ -92,14 +92,14 @@ def fit_text_pathway(text_encoder: str, dropout: float, seed: int, data, vocab_s
     opt = torch.optim.Adam(params, lr=lr)
     x, y, _ = data["train"]
     renamed, renamed_ids = data["renamed"]
-    rows = torch.arange(len(y))
+    rows = np.arange(len(y))
     for _ in range(steps):
         tok, target = x.numpy().copy(), y
         if name_swap > 0:
-            swap = torch.as_tensor(rng.random(len(y)) < name_swap)
-            new = torch.as_tensor(rng.integers(0, len(renamed_ids), len(y)))
-            tok = np.where(swap[:, None].numpy(), renamed[rows, new].numpy(), tok)
-            target = torch.where(swap, renamed_ids[new], y)
+            swap = rng.random(len(y)) < name_swap
+            new = rng.integers(0, len(renamed_ids), len(y))
+            tok = np.where(swap[:, None], renamed[rows, new], tok)
+            target = torch.where(torch.as_tensor(swap), renamed_ids[torch.as_tensor(new)], y)
         word_dropout({"obs": {"tokens": tok}, "next_obs": {"tokens": tok.copy()}}, dropout, rng)
         loss = F.cross_entropy(object_logits(model, torch.as_tensor(tok)), target - 1)
         opt.zero_grad()
