@@ -48,6 +48,7 @@ __all__ = [
     "CHARSET",
     "sanitize",
     "PICKUP_OBJECT_NAMES",
+    "mentions_pickup_object",
     "rename_pickup_object",
     "renamed_pickup_descriptions",
 ]
@@ -358,15 +359,25 @@ PICKUP_OBJECT_NAMES: Mapping[str, tuple[str, str]] = {
 }
 
 
+@functools.lru_cache(maxsize=None)
+def _mention(obj: str) -> re.Pattern:
+    """The whole-word, case-blind pattern of the pickup object's mentions (``PICKUP_OBJECT_NAMES``)."""
+    if obj not in PICKUP_OBJECT_NAMES:
+        raise ValueError(f"unknown pickup object {obj!r}; valid: {', '.join(PICKUP_OBJECT_NAMES)}")
+    return re.compile(rf"\b(?:{PICKUP_OBJECT_NAMES[obj][0]})\b", re.IGNORECASE)
+
+
+def mentions_pickup_object(text: str, obj: str) -> bool:
+    """Whether ``text`` names the pickup object ``obj`` (a key of ``PICKUP_OBJECT_NAMES``)."""
+    return _mention(obj).search(text) is not None
+
+
 def rename_pickup_object(text: str, old: str, new: str) -> str:
     """``text``, a description of "pickup <old>", with every mention of that object renamed to
     ``new`` (both keys of ``PICKUP_OBJECT_NAMES``); other objects' names are left alone. A
     text that never names ``old`` raises ``ValueError``."""
-    for name in (old, new):
-        if name not in PICKUP_OBJECT_NAMES:
-            raise ValueError(f"unknown pickup object {name!r}; valid: {', '.join(PICKUP_OBJECT_NAMES)}")
-    pattern = rf"\b(?:{PICKUP_OBJECT_NAMES[old][0]})\b"
-    out, n = re.subn(pattern, PICKUP_OBJECT_NAMES[new][1], text, flags=re.IGNORECASE)
+    _mention(new)  # checks the name
+    out, n = _mention(old).subn(PICKUP_OBJECT_NAMES[new][1], text)
     if n == 0:
         raise ValueError(f"{text!r} does not name the {old}")
     return out
@@ -377,8 +388,7 @@ def renamed_pickup_descriptions(obj: str) -> tuple[str, ...]:
     """Every ``train`` description of every pickup task, with its object renamed to ``obj``
     (the object's own descriptions unchanged): 40 descriptions of "pickup <obj>" made only from
     training text, so no held-out word or description enters through them."""
-    if obj not in PICKUP_OBJECT_NAMES:
-        raise ValueError(f"unknown pickup object {obj!r}; valid: {', '.join(PICKUP_OBJECT_NAMES)}")
+    _mention(obj)  # checks the name
     out = []
     for old in sorted(PICKUP_OBJECT_NAMES):
         for d in descriptions(split="train", task=f"pickup {old}"):

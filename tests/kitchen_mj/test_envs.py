@@ -476,8 +476,6 @@ def test_pickup_name_swap_describes_pickups_with_renamed_training_descriptions()
     training descriptions of its own task's object, often not one of that task's four; the
     episode's task (what pays the reward) is the one the text names; a seed repeats the episodes;
     given options pass through; p = 0 leaves the env's own descriptions."""
-    import re
-
     from kitchen_mj.envs import PickupNameSwap
 
     def episodes(p, seed, n=40, tasks="pickup"):
@@ -494,7 +492,7 @@ def test_pickup_name_swap_describes_pickups_with_renamed_training_descriptions()
     for task, text in eps:
         obj = task.split()[1]
         assert text in language.renamed_pickup_descriptions(obj), (task, text)
-        assert re.search(rf"\b(?:{language.PICKUP_OBJECT_NAMES[obj][0]})\b", text, re.IGNORECASE)
+        assert language.mentions_pickup_object(text, obj)
         borrowed += text not in {d.text for d in language.descriptions(split="train", task=task)}
     assert borrowed >= 25 and len({t for t, _ in eps}) >= 6
     assert episodes(1.0, seed=3)[1] == eps and episodes(1.0, seed=4)[1] != eps

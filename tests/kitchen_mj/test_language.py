@@ -377,23 +377,21 @@ def test_renamed_pickup_descriptions_name_only_the_new_object_and_use_training_w
     """Each pickup object gets all 40 training descriptions of the pickup tasks, its own four
     unchanged and the others with their object renamed to it; no mention of the old object is
     left, other objects' names are kept, and every word is in the (training) vocabulary."""
-    import re
-
     vocab = L.default_vocabulary()
     names = L.PICKUP_OBJECT_NAMES
     assert {f"pickup {o}" for o in names} == {t for t in L.TASK_TYPES if t.startswith("pickup ")}
-    for obj, (pattern, _) in names.items():
+    for obj in names:
         pool = L.renamed_pickup_descriptions(obj)
         own = [d.text for d in descriptions(split="train", task=f"pickup {obj}")]
         assert len(pool) == 40 and len(own) == 4 and set(own) <= set(pool)
         for text in pool:
-            assert re.search(rf"\b(?:{pattern})\b", text, re.IGNORECASE), text
+            assert L.mentions_pickup_object(text, obj), text
             assert all(w in vocab for w in L.tokenize(text)), text
-        for old, (old_pattern, _) in names.items():
+        for old in names:
             if old != obj:
                 for d in descriptions(split="train", task=f"pickup {old}"):
                     renamed = L.rename_pickup_object(d.text, old, obj)
-                    assert renamed in pool and not re.search(rf"\b(?:{old_pattern})\b", renamed, re.IGNORECASE)
+                    assert renamed in pool and not L.mentions_pickup_object(renamed, old)
     # distractors stay; "knife" alone is the kitchen knife, never the butter knife
     assert L.rename_pickup_object("Get the leafy lettuce next to the potato.", "lettuce", "tomato") == \
         "Get the leafy tomato next to the potato."
