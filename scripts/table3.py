@@ -70,16 +70,24 @@ def train_command(args, model: str) -> list[str]:
     return cmd
 
 
-def train_default(field: str):
-    """A default of scripts/train.py's Args, read from its source (no import of the trainer)."""
+def train_defaults() -> dict:
+    """Every default of scripts/train.py's Args, read from its source (no import of the trainer).
+    Part of a kept row's training settings: a row is reused only under the defaults it was
+    trained with, so changing a default of train.py retrains instead of reusing stale rows."""
     import ast
 
     tree = ast.parse((ROOT / "scripts" / "train.py").read_text())
     (args_class,) = [n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "Args"]
-    for node in args_class.body:
-        if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name) and node.target.id == field:
-            return ast.literal_eval(node.value)
-    raise KeyError(f"scripts/train.py's Args has no field {field!r}")
+    return {node.target.id: ast.literal_eval(node.value) for node in args_class.body
+            if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)}
+
+
+def train_default(field: str):
+    """One default of scripts/train.py's Args (``train_defaults``)."""
+    defaults = train_defaults()
+    if field not in defaults:
+        raise KeyError(f"scripts/train.py's Args has no field {field!r}")
+    return defaults[field]
 
 
 def averaging(train_args: list[str]) -> bool:
@@ -246,7 +254,7 @@ def main(argv=None) -> int:
     for model in models:
         name = f"{args.prefix}_{model}"
         train_stamp = {"model": model, "pickup_steps": args.pickup_steps, "place_slice_steps": args.place_slice_steps,
-                       "seed": args.seed, "train_arg": list(args.train_arg)}
+                       "seed": args.seed, "train_arg": list(args.train_arg), "train_defaults": train_defaults()}
         kept = None if (Path(args.runs_dir) / name / "checkpoint.pt").exists() else \
             kept_rows(results_dir, name, weights, train_stamp, eval_stamp)
         if kept is not None:

@@ -67,7 +67,8 @@ def test_table3_results_folder_keeps_rows_whose_runs_are_gone(tmp_path):
     assert sorted(p.name for p in results.iterdir()) == ["t_rnn.json", "t_rnn_averaged.json"]
     kept = json.loads((results / "t_rnn.json").read_text())
     assert kept["train"] == {"model": "rnn", "pickup_steps": 60, "place_slice_steps": 60, "seed": 1,
-                             "train_arg": ["--average-horizon=8", *TINY]}
+                             "train_arg": ["--average-horizon=8", *TINY],
+                             "train_defaults": table3_mod.train_defaults()}
     assert kept["stamp"]["env_steps"] >= 120 and kept["stamp"]["episodes"] == 1
     text = (tmp_path / "runs" / "t_table3.md").read_text()
 
@@ -84,6 +85,9 @@ def test_table3_results_folder_keeps_rows_whose_runs_are_gone(tmp_path):
     assert table3_mod.kept_rows(results, "t_rnn", ["online"], {**train_stamp, "seed": 2}, eval_stamp) is None
     assert table3_mod.kept_rows(results, "t_rnn", ["online"], train_stamp, {**eval_stamp, "episodes": 2}) is None
     assert table3_mod.kept_rows(results, "t_full", ["online"], {**train_stamp, "model": "full"}, eval_stamp) is None
+    changed = {**train_stamp["train_defaults"], "name_swap": 0.8}  # a default of train.py changed since
+    assert table3_mod.kept_rows(results, "t_rnn", ["online"], {**train_stamp, "train_defaults": changed},
+                                eval_stamp) is None
     (results / "t_rnn_averaged.json").write_text("{not json")
     assert table3_mod.kept_rows(results, "t_rnn", ["online", "averaged"], train_stamp, eval_stamp) is None
 
@@ -118,6 +122,7 @@ def test_table3_reads_train_py_defaults_and_the_last_average_horizon_given():
     table3_mod, train = load("table3"), load("train")
     for f in dataclasses.fields(train.Args):  # every default, read from the source, as the dataclass has it
         assert table3_mod.train_default(f.name) == f.default, f.name
+    assert table3_mod.train_defaults() == {f.name: f.default for f in dataclasses.fields(train.Args)}
     assert table3_mod.averaging([]) == (train.Args().average_horizon != 0)
     assert not table3_mod.averaging(["--average-horizon=8", "--average-horizon", "0"])
     assert table3_mod.averaging(["--average-horizon=0", "--average-horizon=16"])
