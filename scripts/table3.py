@@ -18,7 +18,7 @@ default (``--average-horizon``; ``table3_eval_averaged.json``); ``--weights onli
 ``--weights averaged`` keeps one.
 
 ``--results DIR`` also keeps each row's results in ``DIR/<prefix>_<model>[_averaged].json``, with
-the training settings (model, budgets, seed, ``--train-arg`` s) and the run's counters: a folder
+the training settings (model, budgets, seed, ``--train-arg`` s, train.py's defaults) and the run's counters: a folder
 to commit, so that rows trained in different sessions make one table. A model whose run folder
 is gone is then not trained again when DIR holds its rows for the same training and evaluation
 settings; delete its files to train it again.
