@@ -82,18 +82,10 @@ def train_defaults() -> dict:
             if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)}
 
 
-def train_default(field: str):
-    """One default of scripts/train.py's Args (``train_defaults``)."""
-    defaults = train_defaults()
-    if field not in defaults:
-        raise KeyError(f"scripts/train.py's Args has no field {field!r}")
-    return defaults[field]
-
-
 def averaging(train_args: list[str]) -> bool:
     """Whether train.py, given these extra arguments, keeps a moving average of the weights (the
     last --average-horizon wins, as in argparse; without one, train.py's default)."""
-    horizon = str(train_default("average_horizon"))
+    horizon = str(train_defaults()["average_horizon"])
     for i, arg in enumerate(train_args):
         if arg.startswith("--average-horizon="):
             horizon = arg.split("=", 1)[1]
@@ -251,10 +243,11 @@ def main(argv=None) -> int:
     if results_dir is not None:
         results_dir.mkdir(parents=True, exist_ok=True)
     rows = []
+    defaults = train_defaults()
     for model in models:
         name = f"{args.prefix}_{model}"
         train_stamp = {"model": model, "pickup_steps": args.pickup_steps, "place_slice_steps": args.place_slice_steps,
-                       "seed": args.seed, "train_arg": list(args.train_arg), "train_defaults": train_defaults()}
+                       "seed": args.seed, "train_arg": list(args.train_arg), "train_defaults": defaults}
         kept = None if (Path(args.runs_dir) / name / "checkpoint.pt").exists() else \
             kept_rows(results_dir, name, weights, train_stamp, eval_stamp)
         if kept is not None:

@@ -120,8 +120,7 @@ def test_table3_reads_train_py_defaults_and_the_last_average_horizon_given():
         return module
 
     table3_mod, train = load("table3"), load("train")
-    for f in dataclasses.fields(train.Args):  # every default, read from the source, as the dataclass has it
-        assert table3_mod.train_default(f.name) == f.default, f.name
+    # every default, read from the source, as the dataclass has it
     assert table3_mod.train_defaults() == {f.name: f.default for f in dataclasses.fields(train.Args)}
     assert table3_mod.averaging([]) == (train.Args().average_horizon != 0)
     assert not table3_mod.averaging(["--average-horizon=8", "--average-horizon", "0"])
