@@ -4,9 +4,13 @@ reports 0.90 / 0.92).
 
     MUJOCO_GL=egl python scripts/bench_learning.py                       # 30 minutes, small encoder
     MUJOCO_GL=egl python scripts/bench_learning.py --minutes 60 --encoder nature
-    # the setting that met both targets here in 60 minutes (two seeds; README, "The agent"):
+    # the setting that met both targets here in 60 minutes (two seeds; README, "The agent"); the
+    # two renaming arguments are train.py's defaults since, and spelled out to keep the record:
     MUJOCO_GL=egl OMP_NUM_THREADS=1 python scripts/bench_learning.py --minutes 60 --pickup-steps 450000 \
         --train-arg=--torch-threads=1 --train-arg=--name-swap=0.8 --train-arg=--word-dropout=0
+    # its control without renaming (train.py's defaults before 2026-12-17):
+    MUJOCO_GL=egl OMP_NUM_THREADS=1 python scripts/bench_learning.py --minutes 60 --pickup-steps 450000 \
+        --train-arg=--torch-threads=1 --train-arg=--name-swap=0 --train-arg=--word-dropout=0.2
 
 It runs ``scripts/train.py --curriculum pickup`` in a subprocess, sends it Ctrl-C (SIGINT: train.py
 saves, then exits) when the minutes are up, counted from its launch, and evaluates the checkpoint

@@ -144,10 +144,10 @@ class Args:
     """act (greedy and random) and take the Double-DQN target's argmax only over actions the env's info["action_mask"] allows (stored in the replay, 27 B per transition)"""
     explore_mask: str = "objects"
     """random actions drawn from: objects (navigation + interactions on the objects in view) | env (the env's info["action_mask"]: what can succeed now)"""
-    word_dropout: float = 0.2
-    """probability of replacing each word of a sampled instruction with <unk> in updates (trains the <unk> embedding that held-out words map to, and keeps one word from carrying an instruction)"""
-    name_swap: float = 0.0
-    """probability that a pickup training episode is described by another pickup task's training description with its object renamed to this task's (kitchen_mj.envs.PickupNameSwap; 0: off). Only training envs, never evaluation"""
+    word_dropout: float = 0.0
+    """probability of replacing each word of a sampled instruction with <unk> in updates (trains the <unk> embedding that held-out words map to; 0.2 was the default before --name-swap, which it hurts: see the README)"""
+    name_swap: float = 0.8
+    """probability that a pickup training episode is described by another pickup task's training description with its object renamed to this task's (kitchen_mj.envs.PickupNameSwap; 0: off). Only training envs, never evaluation. In 60-minute pickup runs it raised held-out descriptions from 0.51 to 0.87 (see the README)"""
     reset_replay_each_stage: bool = False
     """empty the replay buffer when a new stage starts (default: keep the earlier stage's data)"""
 
@@ -441,6 +441,20 @@ class UpdateThread:
 
 
 # ------------------------------------------------------------------------ main
+# Settings added since older checkpoints were written, with the value that trains as those runs did
+# (a default that is on now would otherwise switch on halfway through a resumed run).
+ABSENT_FROM_OLDER_CHECKPOINTS = {"name_swap": 0.0}
+
+
+def resumed_args(args: Args, config: dict, given: set[str] = frozenset()) -> Args:
+    """The settings of a resumed run: its checkpoint's ``config``, except those ``given`` again on
+    this command line; a setting the checkpoint predates takes ``ABSENT_FROM_OLDER_CHECKPOINTS``'s
+    value, or else this command's."""
+    saved = {**ABSENT_FROM_OLDER_CHECKPOINTS, **config}
+    saved = {k: v for k, v in saved.items() if k not in given and k in Args.__dataclass_fields__}
+    return dataclasses.replace(args, **saved, resume=True)
+
+
 def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = None) -> dict:
     prof = profiler or Profiler()
     checkpoint = None
@@ -448,10 +462,7 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
         raise SystemExit("--resume needs --run-name (the folder under runs/ to continue)")
     if args.resume:
         checkpoint = load_checkpoint(Path(args.runs_dir) / args.run_name / "checkpoint.pt")
-        # The run's own settings, except those given again on this command line.
-        saved = {k: v for k, v in checkpoint["config"].items() if k not in given and k in Args.__dataclass_fields__}
-        args = dataclasses.replace(args, **saved)
-        args.resume = True
+        args = resumed_args(args, checkpoint["config"], given)
     stages = check_args(args)
     if not args.run_name:
         args.run_name = f"{args.exp_name}__{args.model}__{args.encoder}__{args.seed}__{int(time.time())}"

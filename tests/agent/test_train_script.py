@@ -179,6 +179,22 @@ def test_same_command_repeats_itself_across_the_stage_switch(tmp_path):
                 assert torch.equal(value, learner2[kind][key]), (name, kind, key)
 
 
+def test_resume_keeps_renaming_off_for_a_checkpoint_older_than_it():
+    """A checkpoint written before --name-swap existed trained without it: resuming one keeps it off
+    (it is on by default now), unless the command line gives it; a newer checkpoint keeps its own."""
+    train = _load_train_module()
+    assert train.Args().name_swap > 0  # on by default, so an older run would switch it on halfway
+    old_config = {k: v for k, v in vars(train.Args(seed=7)).items() if k != "name_swap"}
+    args, given = train.parse_args(["--run-name", "old", "--resume"])
+    resumed = train.resumed_args(args, old_config, given)
+    assert resumed.name_swap == 0.0 and resumed.seed == 7 and resumed.resume
+    args, given = train.parse_args(["--run-name", "old", "--resume", "--name-swap", "0.3"])
+    assert train.resumed_args(args, old_config, given).name_swap == 0.3
+    newer = {**old_config, "name_swap": 0.5}
+    args, given = train.parse_args(["--run-name", "new", "--resume"])
+    assert train.resumed_args(args, newer, given).name_swap == 0.5
+
+
 @pytest.mark.parametrize("bad", [["--model", "transformer"], ["--curriculum", "slice"], ["--resume"],
                                  ["--encoder", "resnet"], ["--text-encoder", "lstm"], ["--average-horizon", "3"],
                                  ["--name-swap", "1.5"]])

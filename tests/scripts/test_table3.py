@@ -85,7 +85,8 @@ def test_table3_results_folder_keeps_rows_whose_runs_are_gone(tmp_path):
     assert table3_mod.kept_rows(results, "t_rnn", ["online"], {**train_stamp, "seed": 2}, eval_stamp) is None
     assert table3_mod.kept_rows(results, "t_rnn", ["online"], train_stamp, {**eval_stamp, "episodes": 2}) is None
     assert table3_mod.kept_rows(results, "t_full", ["online"], {**train_stamp, "model": "full"}, eval_stamp) is None
-    changed = {**train_stamp["train_defaults"], "name_swap": 0.8}  # a default of train.py changed since
+    defaults = train_stamp["train_defaults"]
+    changed = {**defaults, "learning_rate": 2 * defaults["learning_rate"]}  # a default of train.py changed since
     assert table3_mod.kept_rows(results, "t_rnn", ["online"], {**train_stamp, "train_defaults": changed},
                                 eval_stamp) is None
     (results / "t_rnn_averaged.json").write_text("{not json")
