@@ -451,7 +451,7 @@ def resumed_args(args: Args, config: dict, given: set[str] = frozenset()) -> Arg
     this command line; a setting the checkpoint predates takes ``ABSENT_FROM_OLDER_CHECKPOINTS``'s
     value, or else this command's."""
     saved = {**ABSENT_FROM_OLDER_CHECKPOINTS, **config}
-    saved = {k: v for k, v in saved.items() if k not in given and k in Args.__dataclass_fields__}
+    saved = {k: v for k, v in saved.items() if k not in given and k != "resume" and k in Args.__dataclass_fields__}
     return dataclasses.replace(args, **saved, resume=True)
 
 

@@ -193,6 +193,9 @@ def test_resume_keeps_renaming_off_for_a_checkpoint_older_than_it():
     newer = {**old_config, "name_swap": 0.5}
     args, given = train.parse_args(["--run-name", "new", "--resume"])
     assert train.resumed_args(args, newer, given).name_swap == 0.5
+    # called from Python with nothing marked as given (the saved config holds resume=False)
+    resumed = train.resumed_args(train.Args(run_name="new", resume=True), newer)
+    assert resumed.name_swap == 0.5 and resumed.seed == 7 and resumed.resume
 
 
 @pytest.mark.parametrize("bad", [["--model", "transformer"], ["--curriculum", "slice"], ["--resume"],
