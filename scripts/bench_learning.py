@@ -8,7 +8,7 @@ reports 0.90 / 0.92).
     # two renaming arguments are train.py's defaults since, and spelled out to keep the record:
     MUJOCO_GL=egl OMP_NUM_THREADS=1 python scripts/bench_learning.py --minutes 60 --pickup-steps 450000 \
         --train-arg=--torch-threads=1 --train-arg=--name-swap=0.8 --train-arg=--word-dropout=0
-    # its control without renaming (train.py's defaults before 2026-12-17):
+    # its control without renaming (train.py's defaults before commit 22487b0):
     MUJOCO_GL=egl OMP_NUM_THREADS=1 python scripts/bench_learning.py --minutes 60 --pickup-steps 450000 \
         --train-arg=--torch-threads=1 --train-arg=--name-swap=0 --train-arg=--word-dropout=0.2
 
