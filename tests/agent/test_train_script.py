@@ -198,6 +198,25 @@ def test_resume_keeps_renaming_off_for_a_checkpoint_older_than_it():
     assert resumed.name_swap == 0.5 and resumed.seed == 7 and resumed.resume
 
 
+def test_renaming_wraps_only_training_envs_of_a_stage_with_pickups():
+    """--name-swap wraps the pickup stage's envs in PickupNameSwap; the place/slice stage has no
+    pickup tasks, so its envs, and the episodes they draw, are those of a run without renaming."""
+    from kitchen_mj.envs import PickupNameSwap
+
+    train = _load_train_module()
+    pickup = train._env_thunk("train", "pickup", 0, False, 0.8)
+    place_slice = train._env_thunk("train", "place_slice", 0, False, 0.8)
+    plain = train._env_thunk("train", "place_slice", 0, False, 0.0)
+    try:
+        assert isinstance(pickup, PickupNameSwap)
+        assert not isinstance(place_slice, PickupNameSwap) and not isinstance(plain, PickupNameSwap)
+        texts = [env.reset(seed=5)[0]["instruction"] for env in (place_slice, plain)]
+        assert texts[0] == texts[1]
+    finally:
+        for env in (pickup, place_slice, plain):
+            env.close()
+
+
 @pytest.mark.parametrize("bad", [["--model", "transformer"], ["--curriculum", "slice"], ["--resume"],
                                  ["--encoder", "resnet"], ["--text-encoder", "lstm"], ["--average-horizon", "3"],
                                  ["--name-swap", "1.5"]])
