@@ -147,7 +147,7 @@ class Args:
     word_dropout: float = 0.0
     """probability of replacing each word of a sampled instruction with <unk> in updates (trains the <unk> embedding that held-out words map to; 0.2 was the default before --name-swap, which it hurts: see the README)"""
     name_swap: float = 0.8
-    """probability that a pickup training episode is described by another pickup task's training description with its object renamed to this task's (kitchen_mj.envs.PickupNameSwap; 0: off). Only training envs of a stage with pickup tasks, never evaluation. In 60-minute pickup runs it raised held-out descriptions from 0.51 to 0.87 (see the README)"""
+    """probability that a pickup training episode is described by another pickup task's training description with its object renamed to this task's (kitchen_mj.envs.PickupNameSwap; 0: off). Only training envs of a stage with pickup tasks, never evaluation. In 60-minute pickup runs it raised held-out descriptions from 0.51 to 0.87 (seed 1) and from 0.79 to 0.87 (seed 2; see the README)"""
     reset_replay_each_stage: bool = False
     """empty the replay buffer when a new stage starts (default: keep the earlier stage's data)"""
 
