@@ -260,7 +260,7 @@ def _env_thunk(split: str, tasks, max_steps: int, ignore_sigint: bool, name_swap
     kwargs = {"max_steps": max_steps} if max_steps > 0 else {}
     env = gym.make(ENV_ID, split=split, tasks=tasks, **kwargs)
     # Renaming changes only pickup episodes: a stage without any runs as if it were off.
-    pickups = any(t.name.startswith("pickup ") for t in env.unwrapped.core.choices)
+    pickups = any(t.kind == "pickup" for t in env.unwrapped.core.choices)
     return PickupNameSwap(env, name_swap) if name_swap > 0 and pickups else env
 
 
