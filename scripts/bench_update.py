@@ -9,6 +9,13 @@ the default without the CNN's shortcuts: the first convolution folded along the 
 
     python scripts/bench_update.py                       # Nature CNN, 2 torch threads
     python scripts/bench_update.py --encoder small --threads 1
+    python scripts/bench_update.py --profile 20          # where train.py's default update spends its time
+
+``--profile N`` runs N updates of train.py's default row (bigru, compiled recurrence, bf16 CNN
+where the CPU has AMX, averaged weights) under ``torch.profiler`` instead, and prints the
+operators by self time per update (grouped by input shapes), the number of operators per
+update, and the share of the operators that take the projection's weight or its gradient (the
+Linear from the last conv map to e_obs, most of the network's parameters).
 
 Each configuration builds a fresh learner with the same seed; configurations are interleaved
 over ``--rounds`` so that the machine's drift hits them alike. ``null_encoder`` rows replace
@@ -100,9 +107,17 @@ def main() -> None:
     p.add_argument("--updates", type=int, default=40, help="updates per timed block")
     p.add_argument("--rows", default="all", choices=("all", "cnn"),
                    help="all rows, or only the default's (bigru, compiled recurrence) with the CNN's shortcuts on and off")
+    p.add_argument("--profile", type=int, default=0, metavar="N",
+                   help="profile N updates of train.py's default row by operator instead (0: time the rows)")
+    p.add_argument("--top", type=int, default=25, help="operators listed by --profile")
     opts = p.parse_args()
+    if opts.profile < 0 or opts.top < 1:
+        p.error(f"--profile takes a number of updates >= 0 and --top one >= 1; got {opts.profile} and {opts.top}")
     torch.set_num_threads(opts.threads)
     rng = np.random.default_rng(0)
+    if opts.profile:
+        profile(opts, rng)
+        return
     frames = rng.integers(0, 256, (20_000, 84, 84, 3), dtype=np.uint8)
 
     configs = [(te, rec, amp, null, False, False, "fold+fuse") for null in (False, True) for te in ("gru", "bigru")
@@ -139,6 +154,57 @@ def main() -> None:
               f"{'on' if average else 'off':8s} {'-' if null else cnn:9s} "
               f"{statistics.median(times[c]):6.1f}  "
               + " ".join(f"{t:.1f}" for t in times[c]))
+
+
+def profile(opts, rng) -> None:
+    """``--profile``: operators of train.py's default update by self CPU time (module docstring)."""
+    from torch.profiler import ProfilerActivity
+    from torch.profiler import profile as torch_profile
+
+    from agent.dqn import resolve_amp_bf16
+
+    amp = resolve_amp_bf16("auto")
+    learner = build(opts, "bigru", "c", amp, False, average=True)
+    frames = rng.integers(0, 256, (2_000, 84, 84, 3), dtype=np.uint8)
+    batches = [make_batch(rng, frames, opts.batch_size, opts.tokens, opts.vocab) for _ in range(10 + opts.profile)]
+    for b in batches[:10]:  # warm-up: kernels built, oneDNN primitives cached, optimiser state made
+        learner.update(b)
+    with torch_profile(activities=[ProfilerActivity.CPU], record_shapes=True) as prof:
+        t0 = time.perf_counter()
+        for b in batches[10:]:
+            learner.update(b)
+        wall = (time.perf_counter() - t0) / opts.profile * 1e3
+    n = opts.profile
+    rows = list(prof.key_averages(group_by_input_shape=True))
+    # operators with children (aten::linear -> addmm, ...) would count their time twice in a sum of
+    # totals; self times (the main thread's time in an operator outside its children, its OpenMP
+    # threads' work included) add up
+    self_ms = sum(e.self_cpu_time_total for e in rows) / 1e3 / n
+    fc = tuple(learner.online.encoder.fc.weight.shape) if hasattr(learner.online.encoder, "fc") else None
+
+    def on_projection(e) -> bool:  # an input of the weight's shape, or the product giving its gradient
+        shapes = [tuple(s) for s in (e.input_shapes or [])]
+        grad_product = e.key == "aten::mm" and len(shapes) == 2 and len(shapes[0]) == len(shapes[1]) == 2 and (
+            shapes[0][0], shapes[1][1]) == fc and shapes[0][1] == shapes[1][0]
+        return any(s in (fc, fc[::-1]) for s in shapes) or grad_product
+
+    touches_fc = [e for e in rows if fc and on_projection(e)]
+    fc_ms = sum(e.self_cpu_time_total for e in touches_fc) / 1e3 / n
+    calls = sum(e.count for e in rows if e.key.startswith("aten::")) / n
+    print(f"bench_update --profile: model={opts.model} encoder={opts.encoder} threads={opts.threads} "
+          f"batch={opts.batch_size} tokens<={opts.tokens} amp_bf16={'on' if amp else 'off'} averaged weights on, "
+          f"{n} updates")
+    print(f"  {wall:.1f} ms per update under the profiler (wall); operators' self time {self_ms:.1f} ms per "
+          f"update; {calls:.0f} aten operator calls per update")
+    if fc:
+        print(f"  operators on the projection's {fc[0]}x{fc[1]} weight or its gradient (casts, matmuls, "
+              f"gradient norm): {fc_ms:.1f} ms per update ({fc_ms / self_ms:.0%} of the self time) in "
+              f"{sum(e.count for e in touches_fc) / n:.0f} calls; fused Adam, over all "
+              f"{sum(p.numel() for p in learner.online.parameters()) / 1e6:.2f} M parameters, is a row of its own")
+    print(f"  {'self ms/update':>14s} {'calls/update':>12s}  operator  [input shapes]")
+    for e in sorted(rows, key=lambda e: -e.self_cpu_time_total)[:opts.top]:
+        shapes = ", ".join(str(list(s)) for s in (e.input_shapes or []) if s)
+        print(f"  {e.self_cpu_time_total / 1e3 / n:14.2f} {e.count / n:12.1f}  {e.key}  [{shapes[:90]}]")
 
 
 if __name__ == "__main__":
