@@ -1,0 +1,170 @@
+"""Table 3 over training seeds: the rows that ``scripts/table3.py --results DIR`` kept for several
+seeds, as the mean and the standard error across seeds of every column, per model and weights.
+
+    python scripts/table3_seeds.py docs/table3                      # every prefix in the folder
+    python scripts/table3_seeds.py docs/table3 --prefixes t3,t3s2 --out runs/table3_seeds.md
+
+A kept row is ``DIR/<prefix>_<model>.json`` (online weights) or ``..._averaged.json``; a prefix
+is one table3.py command, so one training seed. Rows are pooled only when they were trained and
+evaluated alike: the same budgets, ``--train-arg`` s and train.py defaults for every model and
+seed, and the same evaluation settings; anything else is refused with the files and the
+settings that differ. Two rows of one model, weights and seed are refused as well. The standard
+error is the sample standard deviation across seeds over the square root of their number (none
+with one seed); it does not include the evaluation's own noise (10 episodes per task type).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from agent.models import MODEL_NAMES  # noqa: E402
+
+sys.path.insert(0, str(ROOT / "scripts"))
+from table3 import COLUMNS, ROW_NAMES  # noqa: E402
+
+WEIGHTS = ("online", "averaged")
+_NAME = re.compile(r"^(?P<prefix>.+)_(?P<model>" + "|".join(MODEL_NAMES) + r")(?P<averaged>_averaged)?\.json$")
+
+
+class SeedsError(ValueError):
+    """Rows that cannot be pooled, or no rows at all."""
+
+
+def find_rows(results_dir: Path, prefixes: list[str] | None = None) -> list[dict]:
+    """The kept rows of ``results_dir`` (of ``prefixes`` only, if given), each as a dict with its
+    path, prefix, model, weights, seed, training settings, evaluation settings and results."""
+    if not results_dir.is_dir():
+        raise SeedsError(f"{results_dir} is not a folder (give the folder of table3.py --results)")
+    rows = []
+    for path in sorted(results_dir.glob("*.json")):
+        m = _NAME.match(path.name)
+        if m is None or (prefixes is not None and m["prefix"] not in prefixes):
+            continue
+        try:
+            saved = json.loads(path.read_text())
+            train, stamp, results = saved["train"], saved["stamp"], saved["results"]
+            seed = train["seed"]
+            success = {c: float(results[c]["success"]) for c in COLUMNS}
+        except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+            raise SeedsError(f"{path}: not a row kept by table3.py --results ({type(exc).__name__}: {exc})") from exc
+        rows.append({"path": path, "prefix": m["prefix"], "model": m["model"],
+                     "weights": "averaged" if m["averaged"] else "online", "seed": seed,
+                     "train": {k: v for k, v in train.items() if k not in ("model", "seed")},
+                     "eval": {k: stamp.get(k) for k in ("episodes", "seed", "max_steps")}, "success": success})
+    if prefixes is not None:
+        missing = sorted(set(prefixes) - {r["prefix"] for r in rows})
+        if missing:
+            raise SeedsError(f"no rows with the prefix {', '.join(missing)} in {results_dir}")
+    if not rows:
+        raise SeedsError(f"no rows kept by table3.py --results in {results_dir} "
+                         f"(files named <prefix>_<model>[_averaged].json, model one of {', '.join(MODEL_NAMES)})")
+    return rows
+
+
+def _differences(a: dict, b: dict) -> list[str]:
+    keys = sorted(set(a) | set(b))
+    out = []
+    for k in keys:
+        if isinstance(a.get(k), dict) and isinstance(b.get(k), dict):
+            out += [f"{k}.{d}" for d in _differences(a[k], b[k])]
+        elif a.get(k) != b.get(k):
+            out.append(f"{k} ({a.get(k)!r} against {b.get(k)!r})")
+    return out
+
+
+def check_poolable(rows: list[dict]) -> None:
+    """Refuse rows trained or evaluated differently, and two rows of one model, weights and seed."""
+    first = rows[0]
+    for row in rows[1:]:
+        for part, what in (("train", "training settings"), ("eval", "evaluation settings")):
+            diff = _differences(first[part], row[part])
+            if diff:
+                raise SeedsError(f"{row['path']} and {first['path']} differ in their {what}: {'; '.join(diff)}. "
+                                 "Only rows trained and evaluated alike, apart from the model and the seed, "
+                                 "make one table (pick them with --prefixes)")
+    seen: dict[tuple, Path] = {}
+    for row in rows:
+        key = (row["model"], row["weights"], row["seed"])
+        if key in seen:
+            raise SeedsError(f"{row['path']} and {seen[key]} are both {row['model']} ({row['weights']} weights) "
+                             f"with seed {row['seed']}: keep one (pick prefixes with --prefixes)")
+        seen[key] = row["path"]
+
+
+def mean_and_se(values: list[float]) -> tuple[float, float | None]:
+    """Mean and standard error across seeds (None for a single seed)."""
+    n = len(values)
+    mean = sum(values) / n
+    if n < 2:
+        return mean, None
+    var = sum((v - mean) ** 2 for v in values) / (n - 1)
+    return mean, math.sqrt(var / n)
+
+
+def pooled(rows: list[dict]) -> list[dict]:
+    """One entry per (model, weights), in the paper's row order: seeds and per-column mean and s.e."""
+    out = []
+    for model in ROW_NAMES:
+        for weights in WEIGHTS:
+            group = sorted((r for r in rows if r["model"] == model and r["weights"] == weights), key=lambda r: r["seed"])
+            if not group:
+                continue
+            out.append({"model": model, "weights": weights, "seeds": [r["seed"] for r in group],
+                        "columns": {c: mean_and_se([r["success"][c] for r in group]) for c in COLUMNS}})
+    return out
+
+
+def table(rows: list[dict]) -> str:
+    first = rows[0]
+    train = first["train"]
+    lines = [f"Table 3 for kitchen_mj over training seeds: mean ± standard error across seeds of the greedy "
+             f"success ({first['eval']['episodes']} episodes per task type and column, evaluation seed "
+             f"{first['eval']['seed']}, at most {first['eval']['max_steps']} steps); every run trained with "
+             f"--pickup-steps {train.get('pickup_steps')} --place-slice-steps {train.get('place_slice_steps')}"
+             + (f" {' '.join(train.get('train_arg', []))}" if train.get("train_arg") else ""), "",
+             "| model | weights | seeds | " + " | ".join(COLUMNS) + " |", "|---|---|---|" + "---|" * len(COLUMNS)]
+    for entry in pooled(rows):
+        cells = [f"{m:.2f} ± {se:.2f}" if se is not None else f"{m:.2f}" for m, se in entry["columns"].values()]
+        lines.append(f"| {ROW_NAMES[entry['model']]} | {entry['weights']} | {','.join(map(str, entry['seeds']))} | "
+                     + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("results", help="the folder of table3.py --results (e.g. docs/table3)")
+    ap.add_argument("--prefixes", default=None,
+                    help="comma-separated table3.py prefixes to pool, one per seed (default: every prefix there)")
+    ap.add_argument("--out", default=None, help="also write the table to this file")
+    args = ap.parse_args(argv)
+    prefixes = None
+    if args.prefixes is not None:
+        prefixes = [p.strip() for p in args.prefixes.split(",") if p.strip()]
+        if not prefixes:
+            ap.error(f"--prefixes takes a comma-separated list of table3.py prefixes; got {args.prefixes!r}")
+    try:
+        rows = find_rows(Path(args.results), prefixes)
+        check_poolable(rows)
+    except SeedsError as exc:
+        print(f"table3_seeds.py: {exc}", file=sys.stderr)
+        return 2
+    text = table(rows)
+    if args.out:
+        out = Path(args.out)
+        tmp = out.with_name(out.name + ".part")
+        tmp.write_text(text)
+        tmp.replace(out)
+    print(text, end="")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

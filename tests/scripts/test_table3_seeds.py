@@ -1,0 +1,94 @@
+"""scripts/table3_seeds.py on the committed Table 3 rows (docs/table3): the pooled means and
+standard errors equal those computed from the files, and rows that cannot be pooled are refused
+with the files and the settings that differ."""
+
+import json
+import math
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+ROWS = ROOT / "docs" / "table3"
+SEEN = "seen tasks / seen desc"
+
+
+def seeds(*args):
+    cmd = [sys.executable, "scripts/table3_seeds.py", *map(str, args)]
+    return subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
+
+
+def success(name, column=SEEN):
+    return json.loads((ROWS / name).read_text())["results"][column]["success"]
+
+
+def table_row(text, label, weights):
+    (line,) = [l for l in text.splitlines() if l.startswith(f"| {label} | {weights} |")]
+    return [c.strip() for c in line.strip("|").split("|")]
+
+
+def test_pools_the_kept_rows_of_two_seeds_into_mean_and_standard_error():
+    out = seeds(ROWS, "--prefixes", "t3,t3s2")
+    assert out.returncode == 0, out.stderr
+    cells = table_row(out.stdout, "(c) ours: additive, cross-modal attention", "averaged")
+    assert cells[2] == "1,2"
+    for i, column in enumerate(["seen tasks / seen desc", "seen tasks / unseen desc", "unseen tasks obj-obj",
+                                "unseen tasks task-obj", "pickup / seen desc", "pickup / unseen desc"]):
+        a, b = success("t3_ours_averaged.json", column), success("t3s2_ours_averaged.json", column)
+        # two seeds: the sample standard deviation over sqrt(2) is half their difference
+        assert cells[3 + i] == f"{(a + b) / 2:.2f} ± {abs(a - b) / 2:.2f}", (column, cells)
+    # a model with one seed so far has a mean and no standard error
+    single = table_row(out.stdout, "RNN baseline", "online")
+    assert single[2] == "1" and single[3] == f"{success('t3_rnn.json'):.2f}" and "±" not in " ".join(single)
+    assert "--pickup-steps 180000 --place-slice-steps 238000" in out.stdout
+
+
+def test_one_prefix_gives_the_single_seed_values(tmp_path):
+    out = seeds(ROWS, "--prefixes", "t3s2", "--out", tmp_path / "t.md")
+    assert out.returncode == 0, out.stderr
+    cells = table_row(out.stdout, "(a) additive, no cross-modal attention", "online")
+    assert cells[2] == "2" and cells[3] == f"{success('t3s2_no_cross_modal.json'):.2f}"
+    rows = [l for l in out.stdout.splitlines() if l.startswith("| (") or l.startswith("| RNN") or l.startswith("| Gated")]
+    assert rows and all(l.split("|")[3].strip() == "2" for l in rows), rows
+    assert (tmp_path / "t.md").read_text() == out.stdout
+
+
+def test_mean_and_se():
+    sys.path.insert(0, str(ROOT / "scripts"))
+    from table3_seeds import mean_and_se
+
+    assert mean_and_se([0.5]) == (0.5, None)
+    m, se = mean_and_se([0.2, 0.4, 0.9])
+    assert math.isclose(m, 0.5) and math.isclose(se, math.sqrt(((0.3**2 + 0.1**2 + 0.4**2) / 2) / 3))
+
+
+def test_refuses_rows_trained_differently_twice_the_same_seed_and_foreign_files(tmp_path):
+    for name in ("t3_ours.json", "t3s2_ours.json"):
+        shutil.copy(ROWS / name, tmp_path / name)
+    assert seeds(tmp_path).returncode == 0
+
+    changed = json.loads((tmp_path / "t3s2_ours.json").read_text())
+    changed["train"]["pickup_steps"] = 1
+    (tmp_path / "t3s2_ours.json").write_text(json.dumps(changed))
+    out = seeds(tmp_path)
+    assert out.returncode == 2 and out.stdout == ""
+    assert "t3s2_ours.json" in out.stderr and "t3_ours.json" in out.stderr
+    assert "pickup_steps (180000 against 1)" in out.stderr, out.stderr
+
+    shutil.copy(ROWS / "t3s2_ours.json", tmp_path / "t3s2_ours.json")
+    shutil.copy(ROWS / "t3_ours.json", tmp_path / "again_ours.json")  # seed 1 a second time
+    out = seeds(tmp_path)
+    assert out.returncode == 2 and "both ours (online weights) with seed 1" in out.stderr, out.stderr
+    assert seeds(tmp_path, "--prefixes", "t3,t3s2").returncode == 0  # picking the prefixes mends it
+
+    (tmp_path / "again_ours.json").write_text('{"rows": []}')
+    out = seeds(tmp_path)
+    assert out.returncode == 2 and "again_ours.json: not a row kept by table3.py --results" in out.stderr
+
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    out = seeds(empty)
+    assert out.returncode == 2 and "no rows kept by table3.py --results" in out.stderr
+    out = seeds(ROWS, "--prefixes", "t3,nope")
+    assert out.returncode == 2 and "no rows with the prefix nope" in out.stderr
