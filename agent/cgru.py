@@ -53,21 +53,20 @@ def _cpu_flags() -> str:
         return ""
 
 
-def build(cc: str, out_dir: Path, source: Path = SOURCE, flags: tuple[str, ...] = FLAGS) -> Path:
-    """Compile ``source`` (the GRU kernel, or another of agent/'s C kernels) if this exact build
-    is not cached yet, and return the library's path."""
+def build(cc: str, out_dir: Path) -> Path:
+    """Compile the kernel (if this exact build is not cached yet) and return the library's path."""
     version = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=60).stdout
-    key = hashlib.sha256("\0".join([source.read_text(), " ".join(flags), version, _cpu_flags()]).encode())
-    path = out_dir / f"{source.stem}-{key.hexdigest()[:16]}.so"
+    key = hashlib.sha256("\0".join([SOURCE.read_text(), " ".join(FLAGS), version, _cpu_flags()]).encode())
+    path = out_dir / f"gru_kernel-{key.hexdigest()[:16]}.so"
     if path.exists():
         return path
     out_dir.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(suffix=".so", dir=out_dir)
     os.close(fd)
     try:
-        proc = subprocess.run([cc, *flags, "-o", tmp, str(source), "-lm"], capture_output=True, text=True, timeout=300)
+        proc = subprocess.run([cc, *FLAGS, "-o", tmp, str(SOURCE), "-lm"], capture_output=True, text=True, timeout=300)
         if proc.returncode != 0:
-            raise RuntimeError(f"{cc} failed on {source}:\n{proc.stderr.strip()}")
+            raise RuntimeError(f"{cc} failed on {SOURCE}:\n{proc.stderr.strip()}")
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):

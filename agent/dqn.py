@@ -22,7 +22,6 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from agent import cadam
 from agent.models import ModelConfig, TextEncoding, build_model, detach_text, encode_instructions, interaction_mask
 
 OBS_FIELDS = ("rgb", "tokens", "objects", "subgoals_done")
@@ -100,12 +99,7 @@ class DoubleDQN:
         amp_bf16: run the image encoders of an update in bfloat16 (``ConvEncoder.forward_lowp``:
             float32 master weights cast once per update, the target net's once per copy; the
             features, attention and heads stay float32); faster updates with the Nature CNN on
-            CPUs with AMX bf16 (``scripts/bench_update.py``). The projection of the online
-            encoder (the Linear from the conv map to e_obs, most of the parameters) keeps a
-            bfloat16 copy that its optimiser step writes (``agent/cadam.py``: one pass from the
-            bfloat16 gradient to the float32 weight, its Adam state and the new copy) instead of
-            a cast per update. ``act(low_precision=True)`` acts with the same bfloat16 encoder;
-            by default acting is float32.
+            CPUs with AMX bf16 (``scripts/bench_update.py``). Acting stays float32.
         average_horizon: keep ``averaged``, an exponential moving average of the online net's
             weights over about this many updates, for evaluation (0: none). It is refreshed every
             ``AVERAGE_EVERY`` updates, moving ``AVERAGE_EVERY / average_horizon`` of the way to the
@@ -143,11 +137,6 @@ class DoubleDQN:
         self.target.requires_grad_(False)
         self.amp_bf16 = bool(amp_bf16)
         self._target_lowp: list[torch.Tensor] | None = None  # bf16 target encoder weights, per copy
-        # bf16 copy of the online projection's weight (a leaf: an update's backward pass leaves the
-        # projection's gradient on it), valid while _shadow_key matches the weight (_projection_shadow)
-        self._shadow: torch.Tensor | None = None
-        self._shadow_key: tuple | None = None
-        self._acting_lowp: tuple[tuple, list[torch.Tensor]] | None = None  # (key, weights) for act(low_precision=True)
         self.optimizer = make_adam(self.online.parameters(), lr=lr, eps=adam_eps)
         self.updates = 0
         self.average_horizon = average_horizon
@@ -160,54 +149,10 @@ class DoubleDQN:
     # ----------------------------------------------------------------- acting
     @torch.no_grad()
     def greedy(self, obs: Mapping[str, torch.Tensor], text: TextEncoding | None = None,
-               averaged: bool = False, low_precision: bool = False) -> torch.Tensor:
+               averaged: bool = False) -> torch.Tensor:
         """argmax over valid actions of the online net (``averaged``: of the averaged weights),
-        (B,) int64 (``text``: that net's encoding of ``obs["tokens"]``, if already computed).
-        ``low_precision``: with ``amp_bf16``, the online net's image encoder runs in bfloat16 from
-        the weights the updates use (cast once per update); otherwise it is ignored."""
-        net = self._net(averaged)
-        weights = self._acting_weights() if low_precision and not averaged else None
-        if weights is None:
-            return self._argmax_valid(net(*_inputs(obs), text=text).q, obs)
-        features = net.image_features(obs["rgb"], weights)
-        return self._argmax_valid(net(None, *_inputs(obs)[1:], text=text, features=features).q, obs)
-
-    def _acting_weights(self) -> list[torch.Tensor] | None:
-        """The online encoder's bfloat16 weights for acting (amp_bf16 only), cast once per update."""
-        if not self.amp_bf16 or not hasattr(self.online, "image_features"):
-            return None
-        shadow = self._projection_shadow()
-        encoder = self.online.encoder
-        key = (self.updates, self._shadow_key, tuple(p._version for p in encoder.parameters()))
-        if self._acting_lowp is None or self._acting_lowp[0] != key:
-            with torch.no_grad():
-                weights = encoder.lowp_weights(projection_weight=shadow.detach() if shadow is not None else None)
-            self._acting_lowp = (key, weights)
-        return self._acting_lowp[1]
-
-    def _projection(self) -> nn.Linear | None:
-        """The online encoder's projection, when amp_bf16 updates keep its bfloat16 copy."""
-        fc = getattr(getattr(self.online, "encoder", None), "fc", None)
-        return fc if self.amp_bf16 and isinstance(fc, nn.Linear) and fc.weight.device.type == "cpu" else None
-
-    def _projection_shadow(self) -> torch.Tensor | None:
-        """The online projection's weight in bfloat16, current: a leaf that requires grad, so that
-        an update's backward pass leaves the projection's gradient on it (in bfloat16). It is cast
-        again whenever the weight changed otherwise than by the Adam kernel (a torch optimiser
-        step, a load, any in-place change that bumps the tensor's version)."""
-        fc = self._projection()
-        if fc is None:
-            return None
-        w = fc.weight
-        if self._shadow is None or self._shadow.shape != w.shape:
-            self._shadow = torch.empty(w.shape, dtype=torch.bfloat16, device=w.device).requires_grad_(True)
-            self._shadow_key = None
-        key = (w._version, w.data_ptr())
-        if self._shadow_key != key:
-            with torch.no_grad():
-                self._shadow.copy_(w)
-            self._shadow_key = key
-        return self._shadow
+        (B,) int64 (``text``: that net's encoding of ``obs["tokens"]``, if already computed)."""
+        return self._argmax_valid(self._net(averaged)(*_inputs(obs), text=text).q, obs)
 
     def _net(self, averaged: bool) -> nn.Module:
         if not averaged:
@@ -220,14 +165,12 @@ class DoubleDQN:
         return q.masked_fill(~valid_actions(obs, self.cfg.num_objects), float("-inf")).argmax(dim=1)
 
     def act(self, obs: Mapping[str, torch.Tensor], epsilon: float, rng: np.random.Generator,
-            explore_mask: np.ndarray | None = None, averaged: bool = False,
-            low_precision: bool = False) -> np.ndarray:
+            explore_mask: np.ndarray | None = None, averaged: bool = False) -> np.ndarray:
         """Epsilon-greedy over valid actions: with probability ``epsilon`` a uniformly random
         valid action (navigation, or an interaction on a present object), else greedy. The
         network only runs for the rows that act greedily. ``explore_mask`` (bool (B, A), e.g.
         the env's ``info["action_mask"]``) narrows the random choice further where it leaves
-        any action. ``averaged``: the greedy choice is the averaged weights' (for evaluation).
-        ``low_precision``: see ``greedy``."""
+        any action. ``averaged``: the greedy choice is the averaged weights' (for evaluation)."""
         objects = obs["objects"]
         batch = objects.shape[0]
         explore = rng.random(batch) < epsilon
@@ -242,7 +185,7 @@ class DoubleDQN:
         if not explore.all():
             rows = np.flatnonzero(~explore)
             sub = obs if len(rows) == batch else {k: v[torch.as_tensor(rows, device=v.device)] for k, v in obs.items()}
-            actions[rows] = self.greedy(sub, averaged=averaged, low_precision=low_precision).cpu().numpy()
+            actions[rows] = self.greedy(sub, averaged=averaged).cpu().numpy()
         return actions
 
     # --------------------------------------------------------------- learning
@@ -283,7 +226,7 @@ class DoubleDQN:
             target_text = detach_text(target_text)
         else:
             text, target_text = online.text(obs["tokens"]), None
-        lowp = online.encoder.lowp_weights(projection_weight=self._projection_shadow()) if self.amp_bf16 else None
+        lowp = online.encoder.lowp_weights() if self.amp_bf16 else None
         features = online.image_features(obs["rgb"], lowp)
         with torch.no_grad():
             next_rgb = online.encoder.lowp_input(nxt["rgb"]) if self.amp_bf16 else nxt["rgb"]  # converted once
@@ -330,8 +273,6 @@ class DoubleDQN:
         """One gradient step on a batch (torch tensors, as from ``batch_to_torch``)."""
         loss, q = self.loss(batch)
         self.optimizer.zero_grad(set_to_none=True)
-        if self._shadow is not None:
-            self._shadow.grad = None
         loss.backward()
         grad_norm = self._clip_and_step()
         self.updates += 1
@@ -344,71 +285,21 @@ class DoubleDQN:
         """Clip the gradients to ``max_grad_norm`` by their global norm (as ``clip_grad_norm_``:
         scaled by max_norm / (norm + 1e-6) where that is below 1) and take the Adam step; returns
         the norm before clipping. Fused Adam divides the gradients by the factor as it reads them
-        (its ``grad_scale``), which saves a pass over them.
-
-        With amp_bf16 the projection's gradient is on its bfloat16 copy (``_projection_shadow``).
-        The Adam kernel (``agent/cadam.py``) then steps the projection's float32 weight from it
-        and rewrites the copy, in one pass; without the kernel (``KITCHEN_MJ_ADAM=torch``, no C
-        compiler) or with Adam settings it does not cover, the gradient is converted to float32
-        and torch's Adam takes it with the rest, as it takes every other gradient."""
-        fc, shadow = self._projection(), self._shadow
-        lib = None
-        if fc is not None and shadow is not None and shadow.grad is not None:
-            lib = cadam.backend_library() if self._kernel_covers(fc.weight) else None
-            if not shadow.grad.is_contiguous():
-                shadow.grad = shadow.grad.contiguous()
-            if lib is None:  # hand the gradient to torch's Adam in float32
-                fc.weight.grad = shadow.grad.float()
-                shadow.grad = None
+        (its ``grad_scale``), which saves a pass over them."""
         grads = [p.grad for g in self.optimizer.param_groups for p in g["params"] if p.grad is not None]
         norm = torch.nn.utils.get_total_norm(grads, foreach=True)
-        if lib is not None:
-            with torch.profiler.record_function("cadam.sum_of_squares"):
-                norm = (norm.square() + cadam.sum_of_squares(lib, shadow.grad)).sqrt()
-        scale = None
-        if 0 < self.max_grad_norm < float("inf") and (grads or lib is not None):
+        if 0 < self.max_grad_norm < float("inf") and grads:
             scale = ((norm + 1e-6) / self.max_grad_norm).clamp_(min=1.0)
-        if grads:
-            if scale is not None and self.optimizer.defaults.get("fused"):
+            if self.optimizer.defaults.get("fused"):
                 self.optimizer.grad_scale = scale
                 try:
                     self.optimizer.step()
                 finally:
                     del self.optimizer.grad_scale
-            else:
-                if scale is not None:
-                    torch._foreach_div_(grads, scale)
-                self.optimizer.step()
-        if lib is not None:
-            self._kernel_step(lib, fc.weight, shadow, 1.0 if scale is None else 1.0 / float(scale))
-        elif fc is not None and fc.weight.grad is not None:
-            self._shadow_key = None  # torch's Adam moved the weight (without bumping its version)
+                return norm
+            torch._foreach_div_(grads, scale)
+        self.optimizer.step()
         return norm
-
-    def _kernel_covers(self, weight: torch.Tensor) -> bool:
-        """Whether the Adam kernel computes this optimiser's step of ``weight``: plain Adam (no weight
-        decay, amsgrad or maximize), float learning rate, float32 contiguous weight."""
-        group = next(g for g in self.optimizer.param_groups if any(p is weight for p in g["params"]))
-        return (isinstance(self.optimizer, torch.optim.Adam) and not group.get("weight_decay") and not group.get("amsgrad")
-                and not group.get("maximize") and not isinstance(group["lr"], torch.Tensor)
-                and weight.dtype == torch.float32 and weight.is_contiguous())
-
-    def _kernel_step(self, lib, weight: torch.Tensor, shadow: torch.Tensor, inv_scale: float) -> None:
-        """The projection's Adam step by the kernel, on the optimiser's own state for it (made as
-        torch's Adam makes it on a parameter's first step, so checkpoints do not change)."""
-        group = next(g for g in self.optimizer.param_groups if any(p is weight for p in g["params"]))
-        state = self.optimizer.state[weight]
-        if not state:
-            state["step"] = torch.tensor(0.0, dtype=torch.float32)
-            state["exp_avg"] = torch.zeros_like(weight, memory_format=torch.preserve_format)
-            state["exp_avg_sq"] = torch.zeros_like(weight, memory_format=torch.preserve_format)
-        state["step"] += 1
-        beta1, beta2 = group["betas"]
-        with torch.profiler.record_function("cadam.adam_step"):  # a ctypes call: name it for profiles
-            cadam.adam_step(lib, weight.detach(), shadow.grad, state["exp_avg"], state["exp_avg_sq"], shadow.detach(),
-                            lr=float(group["lr"]), beta1=float(beta1), beta2=float(beta2), eps=float(group["eps"]),
-                            step=float(state["step"]), inv_scale=inv_scale)
-        shadow.grad = None  # the copy now holds the new weight: _shadow_key stays valid
 
     @torch.no_grad()
     def _move_towards_online(self, net: nn.Module, rate: float) -> None:
@@ -453,7 +344,6 @@ class DoubleDQN:
         self.optimizer.load_state_dict(state["optimizer"])
         self.updates = int(state["updates"])
         self._target_lowp = None
-        self._shadow_key = self._acting_lowp = None
         if self.averaged is not None:
             self.averaged.load_state_dict(state.get("averaged", state["online"]))
 

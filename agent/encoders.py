@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import torch
 from torch import nn
-from torch.autograd.function import once_differentiable
 from torch.nn import functional as F
 
 __all__ = ["ENCODERS", "ConvEncoder", "build_encoder"]
@@ -175,23 +174,13 @@ class ConvEncoder(nn.Module):
 
     # Low precision (the learner's bfloat16 updates). The weights are cast once per update, or
     # once per target-net copy, and handed in, which is what autocast would do on every call.
-    def lowp_weights(self, dtype: torch.dtype = torch.bfloat16,
-                     projection_weight: torch.Tensor | None = None) -> list[torch.Tensor]:
+    def lowp_weights(self, dtype: torch.dtype = torch.bfloat16) -> list[torch.Tensor]:
         """The conv and projection weights and biases cast to ``dtype`` (differentiable casts;
         channels_last kept), in the order ``conv_map_lowp`` and ``forward_lowp`` read them. The
         first conv's weight carries the 1/255 of ``preprocess``, so the pixels enter as they are
-        (``lowp_input``: integers to 255 are exact in bfloat16).
-
-        ``projection_weight``: a tensor of ``dtype`` that holds the projection's weight already
-        cast (``DoubleDQN`` keeps one, updated by its optimiser step), used in place of a fresh
-        cast; the projection's gradient then lands on it, not on ``fc.weight``."""
+        (``lowp_input``: integers to 255 are exact in bfloat16)."""
         params = self._conv_params(first_scale=1.0 / 255.0)
-        cast = [t.to(dtype) for t in params + [self.fc.weight, self.fc.bias]] if projection_weight is None else \
-            [t.to(dtype) for t in params] + [projection_weight, self.fc.bias.to(dtype)]
-        if cast[-2].dtype != dtype or cast[-2].shape != self.fc.weight.shape:
-            raise ValueError(f"projection_weight must be a {dtype} tensor of shape {tuple(self.fc.weight.shape)}; "
-                             f"got {cast[-2].dtype} {tuple(cast[-2].shape)}")
-        return cast
+        return [t.to(dtype) for t in params + [self.fc.weight, self.fc.bias]]
 
     def lowp_input(self, rgb: torch.Tensor, dtype: torch.dtype = torch.bfloat16) -> torch.Tensor:
         """uint8 (B, H, W, 3) -> the first conv's input (as ``preprocess``) in ``dtype``,
@@ -209,27 +198,7 @@ class ConvEncoder(nn.Module):
         """``forward`` computed in the dtype of ``weights``; e_obs is handed back as float32."""
         fmap = self.conv_map_lowp(rgb, weights)
         flat = fmap.permute(0, 2, 3, 1).reshape(fmap.shape[0], -1)
-        return torch.relu(_Linear.apply(flat, weights[-2], weights[-1])).float()
-
-
-class _Linear(torch.autograd.Function):
-    """``F.linear(x, weight, bias)`` whose weight gradient comes out contiguous in the weight's own
-    layout (``grad.T @ x``): the projection's bfloat16 gradient is read as it is by the Adam kernel
-    (``agent/cadam.py``), or converted to float32 in one contiguous pass."""
-
-    @staticmethod
-    def forward(ctx, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
-        ctx.save_for_backward(x, weight)
-        return torch.addmm(bias, x, weight.t())
-
-    @staticmethod
-    @once_differentiable
-    def backward(ctx, grad: torch.Tensor):
-        x, weight = ctx.saved_tensors
-        gx = grad @ weight if ctx.needs_input_grad[0] else None
-        gw = torch.mm(grad.t(), x) if ctx.needs_input_grad[1] else None
-        gb = grad.sum(0) if ctx.needs_input_grad[2] else None
-        return gx, gw, gb
+        return torch.relu(F.linear(flat, weights[-2], weights[-1])).float()
 
 
 def build_encoder(name: str, features: int) -> ConvEncoder:

@@ -5,8 +5,7 @@ implementation), the bfloat16 CNN on and off, the loss as ``DoubleDQN.loss`` com
 (shared passes) or written out pass by pass, train.py's default with its averaged weights, and
 the default without the CNN's shortcuts: the first convolution folded along the width
 (``ConvEncoder.fold``) and the no-grad passes' convolutions fused with their ReLU
-(``ConvEncoder.fuse_relu``), one or both off, and the bfloat16 default with the projection's
-Adam step in torch (``KITCHEN_MJ_ADAM=torch``) instead of the compiled kernel (``agent/cadam.py``).
+(``ConvEncoder.fuse_relu``), one or both off.
 
     python scripts/bench_update.py                       # Nature CNN, 2 torch threads
     python scripts/bench_update.py --encoder small --threads 1
@@ -15,8 +14,8 @@ Adam step in torch (``KITCHEN_MJ_ADAM=torch``) instead of the compiled kernel (`
 ``--profile N`` runs N updates of train.py's default row (bigru, compiled recurrence, bf16 CNN
 where the CPU has AMX, averaged weights) under ``torch.profiler`` instead, and prints the
 operators by self time per update (grouped by input shapes), the number of operators per
-update, and the share of the operators on the projection's weight or its gradient (the Linear
-from the last conv map to e_obs, most of the network's parameters), its Adam kernel included.
+update, and the share of the operators that take the projection's weight or its gradient (the
+Linear from the last conv map to e_obs, most of the network's parameters).
 
 Each configuration builds a fresh learner with the same seed; configurations are interleaved
 over ``--rounds`` so that the machine's drift hits them alike. ``null_encoder`` rows replace
@@ -76,8 +75,7 @@ RECURRENCES = ("nn.GRU", "torch", "c")  # "torch" and "c": agent.rnn with KITCHE
 
 
 def build(opts, text_encoder: str, recurrence: str, amp: bool, null: bool, by_passes: bool = False,
-          average: bool = False, cnn: str = "fold+fuse", adam: str = "c") -> DoubleDQN:
-    # adam: the row's KITCHEN_MJ_ADAM, set while the row runs (it is read at every update)
+          average: bool = False, cnn: str = "fold+fuse") -> DoubleDQN:
     torch.manual_seed(0)
     cfg = ModelConfig(opts.model, num_objects=29, vocab_size=opts.vocab, encoder=opts.encoder, text_encoder=text_encoder)
     learner = DoubleDQN(cfg, lr=2.5e-4, amp_bf16=amp and not null, average_horizon=AVERAGE_HORIZON if average else 0)
@@ -107,9 +105,8 @@ def main() -> None:
     p.add_argument("--vocab", type=int, default=145)
     p.add_argument("--rounds", type=int, default=3, help="interleaved rounds per configuration")
     p.add_argument("--updates", type=int, default=40, help="updates per timed block")
-    p.add_argument("--rows", default="all", choices=("all", "cnn", "adam"),
-                   help="all rows; only the default's (bigru, compiled recurrence) with the CNN's shortcuts on and off "
-                        "(cnn); or the bf16 default with the projection's Adam step by the kernel and in torch (adam)")
+    p.add_argument("--rows", default="all", choices=("all", "cnn"),
+                   help="all rows, or only the default's (bigru, compiled recurrence) with the CNN's shortcuts on and off")
     p.add_argument("--profile", type=int, default=0, metavar="N",
                    help="profile N updates of train.py's default row by operator instead (0: time the rows)")
     p.add_argument("--top", type=int, default=25, help="operators listed by --profile")
@@ -123,28 +120,23 @@ def main() -> None:
         return
     frames = rng.integers(0, 256, (20_000, 84, 84, 3), dtype=np.uint8)
 
-    configs = [(te, rec, amp, null, False, False, "fold+fuse", "c") for null in (False, True) for te in ("gru", "bigru")
+    configs = [(te, rec, amp, null, False, False, "fold+fuse") for null in (False, True) for te in ("gru", "bigru")
                for rec in RECURRENCES for amp in ((True, False) if not null else (False,))]
-    configs += [("bigru", "c", False, null, True, False, "fold+fuse", "c") for null in (False, True)]
-    configs += [("bigru", "c", True, False, False, True, "fold+fuse", "c")]  # train.py's defaults, with the averaged weights
-    configs += [("bigru", "c", amp, False, False, False, cnn, "c") for cnn in ("fold", "fuse", "plain")
+    configs += [("bigru", "c", False, null, True, False, "fold+fuse") for null in (False, True)]
+    configs += [("bigru", "c", True, False, False, True, "fold+fuse")]  # train.py's defaults, with the averaged weights
+    configs += [("bigru", "c", amp, False, False, False, cnn) for cnn in ("fold", "fuse", "plain")
                 for amp in (True, False)]  # the CNN's shortcuts off
-    configs += [("bigru", "c", True, False, False, False, "fold+fuse", "torch")]  # the projection's Adam step in torch
     if opts.rows == "cnn":
         configs = [c for c in configs if c[:2] == ("bigru", "c") and not any(c[3:6])]
-    elif opts.rows == "adam":
-        configs = [c for c in configs if c[:3] == ("bigru", "c", True) and not any(c[3:6]) and c[6] == "fold+fuse"]
     learners = {c: build(opts, *c) for c in configs}
     times: dict[tuple, list[float]] = {c: [] for c in configs}
     for c, learner in learners.items():  # warm-up
         os.environ["KITCHEN_MJ_GRU"] = "torch" if c[1] == "torch" else "c"
-        os.environ["KITCHEN_MJ_ADAM"] = c[7]
         for _ in range(5):
             learner.update(make_batch(rng, frames, opts.batch_size, opts.tokens, opts.vocab))
     for _, c in itertools.product(range(opts.rounds), configs):
         batches = [make_batch(rng, frames, opts.batch_size, opts.tokens, opts.vocab) for _ in range(opts.updates)]
         os.environ["KITCHEN_MJ_GRU"] = "torch" if c[1] == "torch" else "c"
-        os.environ["KITCHEN_MJ_ADAM"] = c[7]
         t0 = time.perf_counter()
         for b in batches:
             learners[c].update(b)
@@ -153,13 +145,13 @@ def main() -> None:
     print(f"bench_update: model={opts.model} encoder={opts.encoder} threads={opts.threads} batch={opts.batch_size} "
           f"tokens<={opts.tokens} rounds={opts.rounds}x{opts.updates} updates (ms per update, median of rounds)")
     print(f"  {'text':6s} {'recurrence':17s} {'amp_bf16':8s} {'encoder':12s} {'loss':8s} {'average':8s} "
-          f"{'cnn':9s} {'adam':6s} {'ms':>6s}  rounds")
+          f"{'cnn':9s} {'ms':>6s}  rounds")
     for c in configs:
-        te, rec, amp, null, by_passes, average, cnn, adam = c
+        te, rec, amp, null, by_passes, average, cnn = c
         label = rec if rec == "nn.GRU" else f"agent.rnn ({rec})"
         print(f"  {te:6s} {label:17s} {'on' if amp else 'off':8s} "
               f"{'null' if null else opts.encoder:12s} {'passes' if by_passes else 'shared':8s} "
-              f"{'on' if average else 'off':8s} {'-' if null else cnn:9s} {adam if amp else '-':6s} "
+              f"{'on' if average else 'off':8s} {'-' if null else cnn:9s} "
               f"{statistics.median(times[c]):6.1f}  "
               + " ".join(f"{t:.1f}" for t in times[c]))
 
@@ -194,7 +186,7 @@ def profile(opts, rng) -> None:
         shapes = [tuple(s) for s in (e.input_shapes or [])]
         grad_product = e.key == "aten::mm" and len(shapes) == 2 and len(shapes[0]) == len(shapes[1]) == 2 and (
             shapes[0][0], shapes[1][1]) == fc and shapes[0][1] == shapes[1][0]
-        return any(s in (fc, fc[::-1]) for s in shapes) or grad_product or e.key.startswith("cadam.")
+        return any(s in (fc, fc[::-1]) for s in shapes) or grad_product
 
     touches_fc = [e for e in rows if fc and on_projection(e)]
     fc_ms = sum(e.self_cpu_time_total for e in touches_fc) / 1e3 / n
@@ -205,11 +197,10 @@ def profile(opts, rng) -> None:
     print(f"  {wall:.1f} ms per update under the profiler (wall); operators' self time {self_ms:.1f} ms per "
           f"update; {calls:.0f} aten operator calls per update")
     if fc:
-        print(f"  operators on the projection's {fc[0]}x{fc[1]} weight or its gradient (casts, matmuls, gradient "
-              f"norm, the Adam kernel cadam.*): {fc_ms:.1f} ms per update ({fc_ms / self_ms:.0%} of the self time) in "
-              f"{sum(e.count for e in touches_fc) / n:.0f} calls; torch's fused Adam (the other parameters of the "
-              f"{sum(p.numel() for p in learner.online.parameters()) / 1e6:.2f} M; all of them with "
-              f"KITCHEN_MJ_ADAM=torch) is a row of its own")
+        print(f"  operators on the projection's {fc[0]}x{fc[1]} weight or its gradient (casts, matmuls, "
+              f"gradient norm): {fc_ms:.1f} ms per update ({fc_ms / self_ms:.0%} of the self time) in "
+              f"{sum(e.count for e in touches_fc) / n:.0f} calls; fused Adam, over all "
+              f"{sum(p.numel() for p in learner.online.parameters()) / 1e6:.2f} M parameters, is a row of its own")
     print(f"  {'self ms/update':>14s} {'calls/update':>12s}  operator  [input shapes]")
     for e in sorted(rows, key=lambda e: -e.self_cpu_time_total)[:opts.top]:
         shapes = ", ".join(str(list(s)) for s in (e.input_shapes or []) if s)

@@ -3,8 +3,6 @@ evaluated by the target net, epsilon-greedy acts over valid actions only."""
 
 from __future__ import annotations
 
-import copy
-
 import numpy as np
 import pytest
 import torch
@@ -354,85 +352,3 @@ def test_averaged_weights_are_saved_and_restored_or_started_from_the_online_net(
 def test_bad_average_horizon_refused(bad):
     with pytest.raises(ValueError, match=r"average_horizon must be 0 \(no average\) or an integer number of updates >= 4"):
         _learner(average_horizon=bad)
-
-
-@pytest.mark.parametrize("name", MODEL_NAMES)
-@pytest.mark.parametrize("max_grad_norm", [1e-3, 10.0])  # clipped, not reached
-def test_amp_projection_step_by_the_kernel_equals_torch_adam(name, max_grad_norm, monkeypatch):
-    """With amp_bf16 the projection's gradient stays in bfloat16, on the learner's copy of its
-    weight, and the Adam kernel (agent/cadam.py) steps the float32 weight from it: an update moves
-    every parameter and the Adam state as torch's Adam does with the gradient converted to float32
-    (KITCHEN_MJ_ADAM=torch), reports the same norm, and leaves the copy equal to the new weight's
-    cast. The Gated-Attention encoder runs its projection in float32, so torch steps it there."""
-    batch = _batch(16, seed=5)
-    runs = {}
-    for backend in ("c", "torch"):
-        monkeypatch.setenv("KITCHEN_MJ_ADAM", backend)
-        learner = _learner(name=name, amp_bf16=True, lr=1e-3, max_grad_norm=max_grad_norm)
-        runs[backend] = (learner, learner.update(batch))
-    (kernel, stats), (ref, ref_stats) = runs["c"], runs["torch"]
-    assert stats["grad_norm"] == pytest.approx(ref_stats["grad_norm"], rel=1e-5)
-    if max_grad_norm == 1e-3:
-        assert stats["grad_norm"] > 100 * max_grad_norm  # the clip acts
-    for (pname, p), q in zip(kernel.online.named_parameters(), ref.online.parameters()):
-        torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-7, msg=pname)
-    fc, fc_ref = kernel.online.encoder.fc, ref.online.encoder.fc
-    state, ref_state = kernel.optimizer.state[fc.weight], ref.optimizer.state[fc_ref.weight]
-    assert set(state) == set(ref_state) == {"step", "exp_avg", "exp_avg_sq"} and float(state["step"]) == 1.0
-    for key in ("exp_avg", "exp_avg_sq"):
-        torch.testing.assert_close(state[key], ref_state[key], rtol=1e-5, atol=1e-9)
-    assert (fc.weight.grad is None) == (name != "gated_attention")  # the kernel ran: no float32 gradient made
-    assert torch.equal(kernel._projection_shadow().detach(), fc.weight.detach().to(torch.bfloat16))
-
-
-def test_amp_projection_copy_follows_the_weight_and_resumes(monkeypatch):
-    """The bfloat16 copy equals the weight's cast after a kernel step, a torch step, an in-place
-    change and a load; a learner restored from a state dict takes the same next step."""
-    learner = _learner(amp_bf16=True, lr=1e-3)
-    fc = learner.online.encoder.fc
-    batch = _batch(8, seed=6)
-
-    def synced() -> bool:
-        return torch.equal(learner._projection_shadow().detach(), fc.weight.detach().to(torch.bfloat16))
-
-    learner.update(batch)
-    assert synced()
-    monkeypatch.setenv("KITCHEN_MJ_ADAM", "torch")
-    before = fc.weight.detach().clone()
-    learner.update(batch)
-    assert not torch.equal(before, fc.weight) and synced()
-    monkeypatch.setenv("KITCHEN_MJ_ADAM", "c")
-    with torch.no_grad():
-        fc.weight.add_(0.25)
-    assert synced()
-
-    saved = copy.deepcopy(learner.state_dict())  # as a checkpoint holds it (state_dict() shares the live tensors)
-    resumed = _learner(amp_bf16=True, lr=1e-3)
-    resumed.update(_batch(8, seed=9))  # a copy and Adam state of its own, to be replaced
-    resumed.load_state_dict(saved)
-    assert torch.equal(resumed._projection_shadow().detach(), fc.weight.detach().to(torch.bfloat16))
-    learner.update(batch)
-    resumed.update(batch)
-    for p, q in zip(learner.online.parameters(), resumed.online.parameters()):
-        assert torch.equal(p, q)
-    assert float(resumed.optimizer.state[resumed.online.encoder.fc.weight]["step"]) == 3.0
-
-
-def test_low_precision_acting_uses_the_updates_bfloat16_encoder():
-    """greedy(low_precision=True) runs the image encoder from the bfloat16 weights of the current
-    online net (cast again after every update); a float32 learner ignores it."""
-    learner = _learner(amp_bf16=True, lr=1e-3)
-    batch = _batch(8, seed=7)
-    obs = batch["obs"]
-    for _ in range(3):
-        fresh = learner.online.encoder.lowp_weights()
-        for got, want in zip(learner._acting_weights(), fresh):
-            assert torch.equal(got, want)
-        with torch.no_grad():
-            features = learner.online.image_features(obs["rgb"], fresh)
-            q = learner.online(None, obs["tokens"], obs["objects"], obs["subgoals_done"], features=features).q
-        assert torch.equal(learner.greedy(obs, low_precision=True), learner._argmax_valid(q, obs))
-        learner.update(batch)
-    plain = _learner()
-    assert plain._acting_weights() is None
-    assert torch.equal(plain.greedy(obs, low_precision=True), plain.greedy(obs))
