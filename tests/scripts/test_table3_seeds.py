@@ -38,10 +38,11 @@ def test_pools_the_kept_rows_of_two_seeds_into_mean_and_standard_error():
         a, b = success("t3_ours_averaged.json", column), success("t3s2_ours_averaged.json", column)
         # two seeds: the sample standard deviation over sqrt(2) is half their difference
         assert cells[3 + i] == f"{(a + b) / 2:.2f} ± {abs(a - b) / 2:.2f}", (column, cells)
-    # a model with one seed so far has a mean and no standard error
-    single = table_row(out.stdout, "RNN baseline", "online")
-    assert single[2] == "1" and single[3] == f"{success('t3_rnn.json'):.2f}" and "±" not in " ".join(single)
     assert "--pickup-steps 180000 --place-slice-steps 238000" in out.stdout
+    # one seed: a mean and no standard error
+    one = seeds(ROWS, "--prefixes", "t3")
+    single = table_row(one.stdout, "RNN baseline", "online")
+    assert single[2] == "1" and single[3] == f"{success('t3_rnn.json'):.2f}" and "±" not in " ".join(single)
 
 
 def test_one_prefix_gives_the_single_seed_values(tmp_path):
