@@ -26,12 +26,14 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from agent.models import MODEL_NAMES  # noqa: E402
+from agent.policy import WEIGHTS  # noqa: E402
 
 sys.path.insert(0, str(ROOT / "scripts"))
 from table3 import COLUMNS, ROW_NAMES  # noqa: E402
 
-WEIGHTS = ("online", "averaged")
-_NAME = re.compile(r"^(?P<prefix>.+)_(?P<model>" + "|".join(MODEL_NAMES) + r")(?P<averaged>_averaged)?\.json$")
+# the names table3.result_path gives kept rows: <prefix>_<model>.json (online), <prefix>_<model>_<weights>.json
+_NAME = re.compile(r"^(?P<prefix>.+)_(?P<model>" + "|".join(MODEL_NAMES) + r")(?:_(?P<weights>"
+                   + "|".join(w for w in WEIGHTS if w != "online") + r"))?\.json$")
 
 
 class SeedsError(ValueError):
@@ -56,7 +58,7 @@ def find_rows(results_dir: Path, prefixes: list[str] | None = None) -> list[dict
         except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
             raise SeedsError(f"{path}: not a row kept by table3.py --results ({type(exc).__name__}: {exc})") from exc
         rows.append({"path": path, "prefix": m["prefix"], "model": m["model"],
-                     "weights": "averaged" if m["averaged"] else "online", "seed": seed,
+                     "weights": m["weights"] or "online", "seed": seed,
                      "train": {k: v for k, v in train.items() if k not in ("model", "seed")},
                      "eval": {k: stamp.get(k) for k in ("episodes", "seed", "max_steps")}, "success": success})
     if prefixes is not None:
