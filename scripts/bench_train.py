@@ -4,6 +4,7 @@ replay writes), as medians over windows of env steps.
 
     MUJOCO_GL=egl python scripts/bench_train.py --steps 4000                  # paper's encoder
     MUJOCO_GL=egl python scripts/bench_train.py --steps 4000 --encoder small
+    MUJOCO_GL=egl python scripts/bench_train.py --steps 4000 --text-encoder gru   # the paper's whole network
 
 It runs train.py's main() (pickup stage, AsyncVectorEnv, 1 update of batch 32 per 4 env steps by
 default) with evaluation off, in a throwaway runs folder; windows before the updates start are
@@ -69,6 +70,8 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=4000, help="env steps to run (after learning starts)")
     p.add_argument("--encoder", default="nature", help="nature (the paper's) | small")
     p.add_argument("--model", default="ours", help="Q-network name")
+    p.add_argument("--text-encoder", default=train.Args.text_encoder,
+                   help="gru (the paper's) | bigru (train.py's default)")
     p.add_argument("--amp-bf16", default="auto", choices=("auto", "on", "off"),
                    help="the image encoders in bfloat16 inside updates (auto: on with AMX bf16)")
     p.add_argument("--stage", default="pickup", choices=("pickup", "place_slice"),
@@ -96,8 +99,8 @@ def main() -> None:
 
 def run(opts, runs_dir: str) -> None:
     args = train.Args(
-        run_name="bench", runs_dir=runs_dir, model=opts.model, encoder=opts.encoder, amp_bf16=opts.amp_bf16,
-        curriculum=opts.stage,
+        run_name="bench", runs_dir=runs_dir, model=opts.model, encoder=opts.encoder, text_encoder=opts.text_encoder,
+        amp_bf16=opts.amp_bf16, curriculum=opts.stage,
         pickup_steps=opts.steps + opts.learning_starts, place_slice_steps=opts.steps + opts.learning_starts, num_envs=opts.num_envs, vector=opts.vector, overlap=opts.overlap == "on", update_thread=opts.update_thread == "on",
         torch_threads=opts.torch_threads, replay_ratio=opts.replay_ratio, update_burst=opts.update_burst, batch_size=opts.batch_size,
         learning_starts=opts.learning_starts, buffer_size=max(20_000, 2 * opts.steps), start_e=opts.epsilon,
@@ -112,7 +115,7 @@ def run(opts, runs_dir: str) -> None:
     if not rows:
         raise SystemExit("no measurement window with updates: raise --steps")
     med = {k: float(np.median([r[k] for r in rows])) for k in rows[0]}
-    print(f"bench_train: stage={opts.stage} model={opts.model} encoder={opts.encoder} amp_bf16={opts.amp_bf16}->{train.resolve_amp_bf16(opts.amp_bf16)} num_envs={opts.num_envs} vector={opts.vector} overlap={opts.overlap} "
+    print(f"bench_train: stage={opts.stage} model={opts.model} encoder={opts.encoder} text_encoder={opts.text_encoder} amp_bf16={opts.amp_bf16}->{train.resolve_amp_bf16(opts.amp_bf16)} num_envs={opts.num_envs} vector={opts.vector} overlap={opts.overlap} "
           f"update_thread={opts.update_thread} torch_threads={opts.torch_threads} replay_ratio={opts.replay_ratio} update_burst={opts.update_burst} "
           f"batch={opts.batch_size} "
           f"epsilon={opts.epsilon} cpus={os.cpu_count()}")
