@@ -55,7 +55,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--episodes", type=int, default=10, help="evaluation episodes per pickup task type")
     p.add_argument("--eval-seed", type=int, default=1234)
     p.add_argument("--eval-max-steps", type=int, default=100, help="step limit of an evaluation episode")
-    p.add_argument("--json", default="", help="also write the figures here")
+    p.add_argument("--json", default="", help="also write the figures here, with each pickup task type's success rate per column and weights (per_task)")
     args = p.parse_args(argv)
     if not (math.isfinite(args.minutes) and args.minutes > 0):
         p.error(f"--minutes must be a positive number of minutes; got {args.minutes}")
@@ -115,14 +115,16 @@ def main(argv=None) -> int:
                     "--weights", "auto", "--episodes", str(args.episodes), "--seed", str(args.eval_seed),
                     "--max-steps", str(args.eval_max_steps), "--json", str(out)], check=True, cwd=ROOT)
     results = json.loads(out.read_text())
-    rows = {("averaged" if "averaged weights" in label else "online"): {c: r[c]["success"] for c in TARGETS}
-            for label, r in results.items()}
+    weights = {label: "averaged" if "averaged weights" in label else "online" for label in results}
+    rows = {weights[label]: {c: r[c]["success"] for c in TARGETS} for label, r in results.items()}
+    per_task = {weights[label]: {c: r[c]["per_task"] for c in TARGETS} for label, r in results.items()}
     steps = int(counters["env_steps"])
     report = {"model": args.model, "encoder": args.encoder, "seed": args.seed, "minutes": args.minutes,
               "pickup_steps": args.pickup_steps, "train_args": [*TRAIN_ARGS, *args.train_arg], "ended": how,
               "wall_s": wall, "env_steps": steps, "env_steps_per_s": steps / max(wall, 1e-9),
               "episodes": args.episodes, "eval_seed": args.eval_seed, "eval_max_steps": args.eval_max_steps, "targets": TARGETS, "success": rows,
-              "met": {w: {c: v >= TARGETS[c] for c, v in r.items()} for w, r in rows.items()}}
+              "met": {w: {c: v >= TARGETS[c] for c, v in r.items()} for w, r in rows.items()},
+              "per_task": per_task}
     print(f"\nbench_learning: model={args.model} encoder={args.encoder} seed={args.seed} budget={args.minutes:g} min "
           f"({how}): {steps:,} env steps in {wall / 60:.1f} min ({report['env_steps_per_s']:.1f} env steps/s, "
           f"start-up and evaluations included); greedy, {args.episodes} episodes per pickup task type")

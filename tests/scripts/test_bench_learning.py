@@ -39,6 +39,11 @@ def _check_report(report, ended):
         for column, value in row.items():
             assert 0.0 <= value <= 1.0
             assert report["met"][weights][column] == (value >= report["targets"][column])
+            # one success rate per pickup task type (one description each for the held-out column),
+            # whose mean is the column's
+            tasks = report["per_task"][weights][column]
+            assert len(tasks) == 10 and all(name.startswith("pickup ") for name in tasks)
+            assert value == pytest.approx(sum(tasks.values()) / len(tasks))
 
 
 def test_a_run_that_reaches_its_step_budget_is_evaluated(tmp_path):
