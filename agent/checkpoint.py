@@ -9,13 +9,15 @@ A checkpoint is one ``torch.save`` dict::
 Writes are atomic: the data goes to ``<path>.tmp`` in the same folder, is flushed and fsynced,
 the previous file is kept as ``<path>.prev`` (a hard link, so ``<path>`` never disappears), and
 ``os.replace`` moves the new file into place. A kill at any moment leaves ``<path>`` either the
-old or the new complete file.
+old or the new complete file. A write that fails (a full disk, say) raises ``CheckpointWriteError``
+naming the file, and leaves ``<path>`` and ``<path>.prev`` as they were, with no temporary file.
 
 The replay buffer goes to a separate ``.npz`` (``save_replay``), written the same way. It holds
 the filled part of the buffer only, so it costs about what the buffer holds in memory:
 21,242 B per stored transition, i.e. 2,124 MB per 100k transitions (kitchen_mj's
 MAX_VISIBLE = 29; see ``agent.replay``), and takes ~5 s per GB to write (~6 s to read); the previous
-file is kept as ``replay.npz.prev`` (a hard link), so disk use is up to twice that. Runs that can
+file is kept as ``replay.npz.prev`` (a hard link), so disk use is up to twice that, and three times
+while a save is being written (the new file beside both). Runs that can
 live without it pass ``--save-replay false``: a resumed run then refills the buffer first.
 
 Loading refuses (``CheckpointError``, naming the file and what is wrong) a file that is
@@ -43,6 +45,11 @@ class CheckpointError(RuntimeError):
     """A checkpoint or replay file that cannot be used; the message names the file."""
 
 
+class CheckpointWriteError(CheckpointError):
+    """A checkpoint or replay file that could not be written (a full disk, a file-size limit,
+    ...); the message names the file and says that the file it would have replaced is untouched."""
+
+
 # --------------------------------------------------------------------- atomic io
 def _fsync_dir(folder: Path) -> None:
     try:
@@ -63,6 +70,7 @@ def atomic_write(path: str | os.PathLike, write: Callable[[Any], None], keep_pre
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
+    prev_tmp = path.with_name(path.name + ".prev.tmp")
     try:
         with open(tmp, "wb") as f:
             write(f)
@@ -70,7 +78,6 @@ def atomic_write(path: str | os.PathLike, write: Callable[[Any], None], keep_pre
             os.fsync(f.fileno())
         if keep_prev and path.exists():
             prev = path.with_name(path.name + ".prev")
-            prev_tmp = path.with_name(path.name + ".prev.tmp")
             prev_tmp.unlink(missing_ok=True)
             try:
                 os.link(path, prev_tmp)
@@ -80,8 +87,12 @@ def atomic_write(path: str | os.PathLike, write: Callable[[Any], None], keep_pre
                 shutil.copyfile(path, prev_tmp)
             os.replace(prev_tmp, prev)
         os.replace(tmp, path)
+    except (OSError, RuntimeError) as err:  # torch.save reports a failed write as a RuntimeError
+        kept = f"{path} is left as it was" if path.exists() else f"{path} was not written"
+        raise CheckpointWriteError(f"could not write {path}: {err}; {kept}") from err
     finally:
         tmp.unlink(missing_ok=True)
+        prev_tmp.unlink(missing_ok=True)
     _fsync_dir(path.parent)
     return path
 

@@ -32,6 +32,7 @@ import inspect
 import json
 import multiprocessing
 import random
+import shutil
 import signal
 import sys
 import time
@@ -49,8 +50,8 @@ from tqdm import tqdm
 # Running the script by path puts scripts/ on sys.path, not the repository root.
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from agent.checkpoint import (CheckpointError, capture_rng, check_model_config, load_checkpoint,  # noqa: E402
-                              load_replay, restore_rng, save_checkpoint, save_replay)
+from agent.checkpoint import (CheckpointError, CheckpointWriteError, capture_rng, check_model_config,  # noqa: E402
+                              load_checkpoint, load_replay, restore_rng, save_checkpoint, save_replay)
 from agent.dqn import DoubleDQN, batch_to_torch, linear_schedule, resolve_amp_bf16  # noqa: E402
 from agent.models import ENCODERS, MODEL_NAMES, TEXT_ENCODERS, ModelConfig  # noqa: E402
 from agent.obs import ObsEncoder, to_tensors, word_dropout  # noqa: E402
@@ -533,15 +534,39 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
 
     old_handler = signal.signal(signal.SIGINT, on_sigint)
 
-    def save(pending_obs) -> None:
+    saved_at = {"checkpoint": counters["env_steps"] if checkpoint is not None else None}
+
+    def save(pending_obs) -> str | None:
+        """Write the replay (with --save-replay), then the checkpoint. A file that cannot be
+        written (a full disk, say) leaves the one it would replace as it was; the checkpoint is
+        still tried when the replay fails. Returns what failed, and what is kept, or None."""
         counters["updates"] = learner.updates
+        failed = []
         if args.save_replay:
-            save_replay(replay_path, rb, pending_obs, meta={"env_steps": counters["env_steps"]})
-        save_checkpoint(ckpt_path, {
-            "learner": learner.state_dict(), "counters": dict(counters), "epsilon": epsilon,
-            "rng": capture_rng(rng), "config": dataclasses.asdict(args), "model_config": dataclasses.asdict(model_cfg),
-            "recent": {"returns": [float(r) for r in recent_returns], "success": [bool(x) for x in recent_success]},
-        })
+            try:
+                save_replay(replay_path, rb, pending_obs, meta={"env_steps": counters["env_steps"]})
+            except CheckpointWriteError as err:
+                failed.append(f"{err} (a run resumed without its replay refills the buffer first)")
+        try:
+            save_checkpoint(ckpt_path, {
+                "learner": learner.state_dict(), "counters": dict(counters), "epsilon": epsilon,
+                "rng": capture_rng(rng), "config": dataclasses.asdict(args),
+                "model_config": dataclasses.asdict(model_cfg),
+                "recent": {"returns": [float(r) for r in recent_returns], "success": [bool(x) for x in recent_success]},
+            })
+            saved_at["checkpoint"] = counters["env_steps"]
+        except CheckpointWriteError as err:
+            last = saved_at["checkpoint"]
+            kept = f"its last complete checkpoint is at {last} env steps" if last is not None else \
+                "this run has no checkpoint yet"
+            failed.append(f"{err} ({kept})")
+        if not failed:
+            return None
+        try:
+            free = f"{shutil.disk_usage(run_dir).free / 1e9:.1f} GB"
+        except OSError as err:
+            free = f"unknown ({err})"
+        return "; ".join(failed) + f"; free space on the disk of {run_dir}: {free}"
 
     total_budget = sum(stage_budget(args, s) for s in stages)
     done_before = sum(stage_budget(args, s) for s in stages[:counters["stage"]]) + counters["stage_steps"]
@@ -707,7 +732,10 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
             if args.eval_every > 0 and step // args.eval_every != prev_steps // args.eval_every:
                 run_eval()
             if args.save_every > 0 and step // args.save_every != prev_steps // args.save_every:
-                save(obs_b)
+                problem = save(obs_b)
+                if problem:  # the run goes on: room may be made before the next save
+                    tqdm.write(f"warning: at env step {step}: {problem}. Training goes on; the next save "
+                               f"(every {args.save_every} env steps, and at the end) tries again.", file=sys.stderr)
 
         if not interrupted:  # the stage is finished
             run_eval()
@@ -721,9 +749,11 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
     bar.close()
     if updater is not None:
         updater.close()
-    save(obs_b)
+    problem = save(obs_b)
     logger.close()
     signal.signal(signal.SIGINT, old_handler)
+    if problem:  # after the logs are closed; __main__ prints it and exits with status 1
+        raise CheckpointWriteError(f"the final save of run {args.run_name!r} failed: {problem}")
     wall = time.time() - start_time
     summary = {
         "run_name": args.run_name, "env_steps": counters["env_steps"], "updates": learner.updates,

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 import torch
 
-from agent.checkpoint import (FORMAT_VERSION, CheckpointError, atomic_write, capture_rng, load_checkpoint,
-                              load_replay, restore_rng, save_checkpoint, save_replay)
+from agent.checkpoint import (FORMAT_VERSION, CheckpointError, CheckpointWriteError, atomic_write, capture_rng,
+                              load_checkpoint, load_replay, restore_rng, save_checkpoint, save_replay)
 from agent.dqn import DoubleDQN
 from agent.models import ModelConfig
 from agent.replay import ReplayBuffer
@@ -94,7 +94,7 @@ def test_atomic_write_keeps_prev_and_survives_a_failed_write(tmp_path):
         f.write(b"half")
         raise OSError("disk full")
 
-    with pytest.raises(OSError):
+    with pytest.raises(CheckpointWriteError, match=r"could not write .*ck\.pt: disk full; .*ck\.pt is left as it was"):
         atomic_write(path, boom)
     assert path.read_bytes() == b"second"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ck.pt", "ck.pt.prev"]

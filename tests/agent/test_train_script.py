@@ -152,6 +152,50 @@ def test_sigint_saves_before_exit(tmp_path):
     assert c2["env_steps"] >= c["env_steps"] + 80 and c2["updates"] > c["updates"]
 
 
+def test_a_save_that_cannot_be_written_warns_keeps_the_last_one_and_fails_at_the_end(tmp_path):
+    """A full disk, made real by a file-size limit (RLIMIT_FSIZE) on the resumed run: each
+    periodic save warns and training goes on, the final one exits with status 1 and says what
+    failed and what is kept, and the files of the last good save are untouched and resume."""
+    import resource
+
+    runs = str(tmp_path)
+    args = ["--run-name", "full", "--runs-dir", runs, "--num-envs", "1", "--vector", "sync",
+            "--curriculum", "pickup", *TINY]
+    _run([*args, "--pickup-steps", "60"])
+    run = tmp_path / "full"
+    kept = {p.name: p.read_bytes() for p in run.iterdir() if p.name.startswith(("checkpoint.pt", "replay.npz"))}
+    assert {"checkpoint.pt", "replay.npz"} <= set(kept)
+    c1 = _counters(run / "checkpoint.pt")
+    limit = min(len(kept["checkpoint.pt"]), len(kept["replay.npz"])) // 2
+
+    def full_disk():  # writes past the limit fail with EFBIG (SIGXFSZ ignored, as Python does anyway)
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
+    proc = subprocess.run([sys.executable, str(SCRIPT), *args, "--resume", "--pickup-steps", "140",
+                           "--save-every", "40"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=120,
+                          preexec_fn=full_disk)
+    assert proc.returncode == 1, proc.stdout[-2000:] + proc.stderr[-3000:]
+    warnings = [line for line in proc.stderr.splitlines() if line.startswith("warning: at env step")]
+    assert len(warnings) == 2, proc.stderr[-3000:]  # the saves at 80 and 120 env steps; training went on
+    for line in warnings:
+        assert f"could not write {run / 'replay.npz'}" in line and f"could not write {run / 'checkpoint.pt'}" in line
+        assert f"its last complete checkpoint is at {c1['env_steps']} env steps" in line
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith("error: the final save of run 'full' failed: could not write"), last
+    assert f"its last complete checkpoint is at {c1['env_steps']} env steps" in last and "left as it was" in last
+    assert f"free space on the disk of {run}: " in last
+    # the last good save is as it was, with no temporary file beside it
+    assert {p.name: p.read_bytes() for p in run.iterdir() if p.name.startswith(("checkpoint.pt", "replay.npz"))} \
+        == kept
+    # and, with room again, the run resumes from it, replay included
+    again = _run([*args, "--resume", "--pickup-steps", "100"])
+    assert f"resumed from {run / 'checkpoint.pt'}: env_steps={c1['env_steps']} " in again.stdout
+    assert f"transitions from {run / 'replay.npz'}" in again.stdout
+    assert _counters(run / "checkpoint.pt")["env_steps"] >= 100
+
+
 def test_same_command_repeats_itself_across_the_stage_switch(tmp_path):
     """Seeding in one place: one command run twice gives the same episodes, losses and weights,
     through a wrapping replay buffer, renamed pickup descriptions (--name-swap), an evaluation and
