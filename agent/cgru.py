@@ -23,6 +23,8 @@ from pathlib import Path
 
 import torch
 
+from agent import machine
+
 SOURCE = Path(__file__).with_name("gru_kernel.c")
 FLAGS = ("-O3", "-march=native", "-fno-trapping-math", "-fno-math-errno", "-shared", "-fPIC")
 
@@ -45,18 +47,10 @@ def _compiler() -> str | None:
     return None
 
 
-def _cpu_flags() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            return next((line for line in f if line.startswith(("flags", "Features"))), "")
-    except OSError:
-        return ""
-
-
 def build(cc: str, out_dir: Path) -> Path:
     """Compile the kernel (if this exact build is not cached yet) and return the library's path."""
     version = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=60).stdout
-    key = hashlib.sha256("\0".join([SOURCE.read_text(), " ".join(FLAGS), version, _cpu_flags()]).encode())
+    key = hashlib.sha256("\0".join([SOURCE.read_text(), " ".join(FLAGS), version, machine.cpu_flags_line()]).encode())
     path = out_dir / f"gru_kernel-{key.hexdigest()[:16]}.so"
     if path.exists():
         return path

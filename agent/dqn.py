@@ -22,6 +22,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from agent import machine
 from agent.models import ModelConfig, TextEncoding, build_model, detach_text, encode_instructions, interaction_mask
 
 OBS_FIELDS = ("rgb", "tokens", "objects", "subgoals_done")
@@ -45,13 +46,9 @@ def make_adam(params, lr: float, eps: float = 1.5e-4) -> torch.optim.Adam:
 
 
 def cpu_has_amx_bf16() -> bool:
-    """Whether this CPU has AMX bfloat16 tiles (Linux /proc/cpuinfo), where the encoder's
-    bfloat16 convolutions run on the matrix units."""
-    try:
-        with open("/proc/cpuinfo") as f:
-            return any(line.startswith("flags") and " amx_bf16" in line for line in f)
-    except OSError:
-        return False
+    """Whether this CPU has AMX bfloat16 tiles (``agent.machine``), where the encoder's bfloat16
+    convolutions run on the matrix units."""
+    return machine.has_amx_bf16()
 
 
 def resolve_amp_bf16(value: bool | str, device: torch.device | str = "cpu") -> bool:

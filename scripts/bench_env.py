@@ -30,6 +30,7 @@ import numpy as np  # noqa: E402
 import gymnasium as gym  # noqa: E402
 import kitchen_mj  # noqa: E402
 from kitchen_mj.sim import KitchenSim  # noqa: E402
+from agent import machine  # noqa: E402
 
 
 def walk(sim: KitchenSim, rng, steps: int):
@@ -141,7 +142,8 @@ def main_vector(args) -> None:
         for num_envs, vector in configs:
             rows[(num_envs, vector)].append(bench_vector(args.steps, args.seed + k, num_envs, vector))
     print(f"GL backend: {os.environ.get('MUJOCO_GL')}, LP_NUM_THREADS={os.environ.get('LP_NUM_THREADS')}, "
-          f"{args.repeats} windows of {args.steps} env steps (medians), cpus={os.cpu_count()}")
+          f"{args.repeats} windows of {args.steps} env steps (medians)")
+    print(machine.describe())
     base = float(np.median(rows[(1, "sync")]))
     for (num_envs, vector), v in rows.items():
         med = float(np.median(v))
@@ -172,6 +174,7 @@ def main():
     med = {k: float(np.median(v)) for k, v in rows.items()}
     print(f"GL backend: {os.environ.get('MUJOCO_GL')}, LP_NUM_THREADS={os.environ.get('LP_NUM_THREADS')}, "
           f"{args.repeats} windows of {args.steps} steps (medians)")
+    print(machine.describe())
     print(f"bare rgb+segmentation render : {med['bare']:8.0f} frames/s")
     print(f"  the same, view-culled (the sim's render path): {med['culled']:.0f} frames/s")
     print(f"sim step, frame cache off    : {med['sim0']:8.0f} steps/s   ratio to bare {med['sim0'] / med['bare']:.2f}, to culled {med['sim0'] / med['culled']:.2f}")

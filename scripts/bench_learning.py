@@ -32,6 +32,10 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from agent import machine  # noqa: E402
+
 TARGETS = {"pickup / seen desc": 0.9, "pickup / unseen desc": 0.85}  # issue #4; the paper: 0.90 / 0.92
 NAMES = {"pickup / seen desc": "training desc", "pickup / unseen desc": "held-out desc"}
 # train.py arguments of the benchmark's runs (before --train-arg): the settings of the README's
@@ -124,10 +128,11 @@ def main(argv=None) -> int:
               "wall_s": wall, "env_steps": steps, "env_steps_per_s": steps / max(wall, 1e-9),
               "episodes": args.episodes, "eval_seed": args.eval_seed, "eval_max_steps": args.eval_max_steps, "targets": TARGETS, "success": rows,
               "met": {w: {c: v >= TARGETS[c] for c, v in r.items()} for w, r in rows.items()},
-              "per_task": per_task}
+              "per_task": per_task, "machine": machine.record()}
     print(f"\nbench_learning: model={args.model} encoder={args.encoder} seed={args.seed} budget={args.minutes:g} min "
           f"({how}): {steps:,} env steps in {wall / 60:.1f} min ({report['env_steps_per_s']:.1f} env steps/s, "
           f"start-up and evaluations included); greedy, {args.episodes} episodes per pickup task type")
+    print(f"  {machine.describe()}")
     print(f"  {'weights':10s} " + " ".join(f"{NAMES[c]:>15s}" for c in TARGETS))
     for w, r in rows.items():
         print(f"  {w:10s} " + " ".join(f"{r[c]:11.2f} {'met' if r[c] >= TARGETS[c] else '   '}" for c in TARGETS))

@@ -27,6 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
+from agent import machine
+
 HERE = Path(__file__).resolve().parent
 _spec = importlib.util.spec_from_file_location("train", HERE / "train.py")
 train = importlib.util.module_from_spec(_spec)
@@ -118,7 +120,8 @@ def run(opts, runs_dir: str) -> None:
     print(f"bench_train: stage={opts.stage} model={opts.model} encoder={opts.encoder} text_encoder={opts.text_encoder} amp_bf16={opts.amp_bf16}->{train.resolve_amp_bf16(opts.amp_bf16)} num_envs={opts.num_envs} vector={opts.vector} overlap={opts.overlap} "
           f"update_thread={opts.update_thread} torch_threads={opts.torch_threads} replay_ratio={opts.replay_ratio} update_burst={opts.update_burst} "
           f"batch={opts.batch_size} "
-          f"epsilon={opts.epsilon} cpus={os.cpu_count()}")
+          f"epsilon={opts.epsilon}")
+    print(f"  {machine.describe()}")
     print(f"  windows={len(rows)} x {opts.window} env steps (median): env_steps/s={med['sps']:.1f} "
           f"updates/s={med['ups']:.2f}   (whole run incl. {prof.first_tick - prof.created:.0f} s start-up and "
           f"the pre-update warm-up: {summary['sps']:.1f} env steps/s)")

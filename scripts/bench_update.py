@@ -39,6 +39,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from agent import machine
 from agent.dqn import DoubleDQN, make_adam
 from agent.models import ModelConfig
 from kitchen_mj import language
@@ -144,6 +145,7 @@ def main() -> None:
 
     print(f"bench_update: model={opts.model} encoder={opts.encoder} threads={opts.threads} batch={opts.batch_size} "
           f"tokens<={opts.tokens} rounds={opts.rounds}x{opts.updates} updates (ms per update, median of rounds)")
+    print(f"  {machine.describe()}")
     print(f"  {'text':6s} {'recurrence':17s} {'amp_bf16':8s} {'encoder':12s} {'loss':8s} {'average':8s} "
           f"{'cnn':9s} {'ms':>6s}  rounds")
     for c in configs:
@@ -194,6 +196,7 @@ def profile(opts, rng) -> None:
     print(f"bench_update --profile: model={opts.model} encoder={opts.encoder} threads={opts.threads} "
           f"batch={opts.batch_size} tokens<={opts.tokens} amp_bf16={'on' if amp else 'off'} averaged weights on, "
           f"{n} updates")
+    print(f"  {machine.describe()}")
     print(f"  {wall:.1f} ms per update under the profiler (wall); operators' self time {self_ms:.1f} ms per "
           f"update; {calls:.0f} aten operator calls per update")
     if fc:

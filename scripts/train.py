@@ -50,6 +50,7 @@ from tqdm import tqdm
 # Running the script by path puts scripts/ on sys.path, not the repository root.
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from agent import machine  # noqa: E402
 from agent.checkpoint import (CheckpointError, CheckpointWriteError, capture_rng, check_model_config,  # noqa: E402
                               load_checkpoint, load_replay, restore_rng, save_checkpoint, save_replay)
 from agent.dqn import DoubleDQN, batch_to_torch, linear_schedule, resolve_amp_bf16  # noqa: E402
@@ -768,6 +769,7 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
           f"updates={summary['updates']} episodes={summary['episodes']} physics_errors={summary['physics_errors']} "
           f"train_success(last 100)={summary['success_rate_recent']:.2f} {evals} "
           f"sps={summary['sps']:.1f} ups={summary['ups']:.1f} wall={wall:.0f}s checkpoint={ckpt_path}")
+    print(f"  {machine.describe()}")
     return summary
 
 

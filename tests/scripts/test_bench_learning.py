@@ -10,6 +10,8 @@ from pathlib import Path
 import pytest
 import torch
 
+from agent import machine
+
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / "scripts" / "bench_learning.py"
 TINY = ["--train-arg=--buffer-size=2000", "--train-arg=--learning-starts=40", "--train-arg=--batch-size=8",
@@ -33,6 +35,7 @@ def _bench_report(tmp_path, name, args):
 
 def _check_report(report, ended):
     assert report["ended"] == ended and report["env_steps"] > 0 and report["wall_s"] > 0
+    assert report["machine"] == machine.record()  # the CPU that gave the figures
     assert set(report["success"]) == {"online", "averaged"}  # the run keeps an average
     for weights, row in report["success"].items():
         assert set(row) == {"pickup / seen desc", "pickup / unseen desc"}
@@ -53,6 +56,7 @@ def test_a_run_that_reaches_its_step_budget_is_evaluated(tmp_path):
     counters = torch.load(tmp_path / "b" / "checkpoint.pt", map_location="cpu", weights_only=True)["counters"]
     assert counters["env_steps"] == report["env_steps"]
     assert "held-out desc" in r.stdout and "online" in r.stdout and "averaged" in r.stdout
+    assert machine.describe() in r.stdout
     # a second benchmark into the same run folder is refused, and the first run is left as it was
     again = _bench(["--minutes", "1", "--runs-dir", str(tmp_path), "--run-name", "b", *TINY])
     assert again.returncode != 0 and "exists" in again.stderr and str(tmp_path / "b") in again.stderr
