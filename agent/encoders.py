@@ -47,30 +47,34 @@ def _out_size(size: int, stack) -> int:
     return size
 
 
-_CONV_RELU: list = []  # [op or None], probed once
+_CONV_RELU: dict = {}  # dtype -> op or None, probed once per dtype
 
 
-def _conv_relu_op():
+def _conv_relu_op(dtype: torch.dtype = torch.float32):
     """oneDNN's convolution with the ReLU applied inside it (``torch.ops.mkldnn._convolution_pointwise``,
-    the op torch's compiler emits for CPU inference), or None where this torch build lacks it or
-    it disagrees with conv2d + relu on a probe. Only for passes without autograd: it has no
-    backward."""
-    if not _CONV_RELU:
+    the op torch's compiler emits for CPU inference) for tensors of ``dtype``, or None where this
+    torch build lacks it, refuses that dtype on this CPU, or disagrees with conv2d + relu on a
+    probe. oneDNN runs it in bfloat16 only on CPUs with AVX-512 BW/VL/DQ or AVX-NE-CONVERT (an
+    AVX2-only CPU raises ``mkldnn_convolution: bf16 path needs the cpu support ...``), where plain
+    conv2d still runs. Only for passes without autograd: it has no backward."""
+    if dtype not in _CONV_RELU:
         op = None
         try:
             cand = torch.ops.mkldnn._convolution_pointwise
             g = torch.Generator().manual_seed(0)
-            x = torch.rand(2, 12, 16, 8, generator=g).contiguous(memory_format=torch.channels_last)
-            w = torch.randn(4, 12, 4, 2, generator=g).contiguous(memory_format=torch.channels_last)
-            b = torch.randn(4, generator=g)
-            want = torch.relu(F.conv2d(x, w, b, (2, 1)))
+            x = torch.rand(2, 12, 16, 8, generator=g).to(dtype).contiguous(memory_format=torch.channels_last)
+            w = torch.randn(4, 12, 4, 2, generator=g).to(dtype).contiguous(memory_format=torch.channels_last)
+            b = torch.randn(4, generator=g).to(dtype)
+            want = torch.relu(F.conv2d(x.float(), w.float(), b.float(), (2, 1)))
             with torch.no_grad():
                 got = cand(x, w, b, [0, 0], [2, 1], [1, 1], 1, "relu", [], "")
-            op = cand if got.shape == want.shape and torch.allclose(got, want, rtol=1e-4, atol=1e-5) else None
+            tol = (1e-4, 1e-5) if dtype == torch.float32 else (3e-2, 3e-2)
+            op = cand if got.shape == want.shape and got.dtype == dtype and torch.allclose(
+                got.float(), want, rtol=tol[0], atol=tol[1]) else None
         except (AttributeError, RuntimeError, TypeError):
             op = None
-        _CONV_RELU.append(op)
-    return _CONV_RELU[0]
+        _CONV_RELU[dtype] = op
+    return _CONV_RELU[dtype]
 
 
 class ConvEncoder(nn.Module):
@@ -140,7 +144,7 @@ class ConvEncoder(nn.Module):
         per conv, the first weight already folded (``fold_weight``) where ``fold > 1``."""
         fused = self.fuse_relu and x.device.type == "cpu" and not (
             torch.is_grad_enabled() and (x.requires_grad or any(t.requires_grad for t in params)))
-        op = _conv_relu_op() if fused else None
+        op = _conv_relu_op(x.dtype) if fused else None
         for i, conv in enumerate(self._convs()):
             stride = (conv.stride[0], 1) if i == 0 and self.fold > 1 else conv.stride
             if op is not None:  # no autograd: oneDNN applies the ReLU inside the convolution

@@ -273,10 +273,16 @@ def test_folded_first_conv_is_the_plain_convolution(encoder):
 @pytest.mark.parametrize("encoder", ENCODERS)
 def test_fused_conv_relu_without_autograd_equals_the_plain_stack(encoder):
     """Passes without autograd run each conv with its ReLU as one oneDNN op (present in this
-    torch build): the same maps, float32 and bfloat16, as the stack with autograd on."""
+    torch build; in bfloat16 only where oneDNN runs it on this CPU, else conv2d + relu): the same
+    maps, float32 and bfloat16, as the stack with autograd on."""
+    from agent import machine
     from agent.encoders import _conv_relu_op
 
-    assert _conv_relu_op() is not None
+    assert _conv_relu_op() is not None and _conv_relu_op(torch.float32) is _conv_relu_op()
+    flags = machine.cpu_flags()
+    if flags:  # oneDNN's bfloat16 convolutions need AVX-512 BW/VL/DQ or AVX-NE-CONVERT
+        bf16 = {"avx512bw", "avx512vl", "avx512dq"} <= flags or "avx_ne_convert" in flags
+        assert (_conv_relu_op(torch.bfloat16) is not None) == bf16
     enc = model("ours", encoder).encoder
     rgb = make_batch(b=4, seed=9)[0]
     weights = enc.lowp_weights()
