@@ -535,12 +535,13 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
 
     old_handler = signal.signal(signal.SIGINT, on_sigint)
 
-    saved_at = {"checkpoint": counters["env_steps"] if checkpoint is not None else None}
+    last_checkpoint = counters["env_steps"] if checkpoint is not None else None  # env steps of the last one written
 
     def save(pending_obs) -> str | None:
         """Write the replay (with --save-replay), then the checkpoint. A file that cannot be
         written (a full disk, say) leaves the one it would replace as it was; the checkpoint is
         still tried when the replay fails. Returns what failed, and what is kept, or None."""
+        nonlocal last_checkpoint
         counters["updates"] = learner.updates
         failed = []
         if args.save_replay:
@@ -555,10 +556,9 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
                 "model_config": dataclasses.asdict(model_cfg),
                 "recent": {"returns": [float(r) for r in recent_returns], "success": [bool(x) for x in recent_success]},
             })
-            saved_at["checkpoint"] = counters["env_steps"]
+            last_checkpoint = counters["env_steps"]
         except CheckpointWriteError as err:
-            last = saved_at["checkpoint"]
-            kept = f"its last complete checkpoint is at {last} env steps" if last is not None else \
+            kept = f"its last complete checkpoint is at {last_checkpoint} env steps" if last_checkpoint is not None else \
                 "this run has no checkpoint yet"
             failed.append(f"{err} ({kept})")
         if not failed:
