@@ -73,7 +73,7 @@ def record(path: str = CPUINFO) -> dict:
 
     flags = cpu_flags(path)
     return {"cpu": cpu_model(path), "isa": [f for f in ISA_FLAGS if f in flags], "cpus": usable_cpus(),
-            "torch": torch.__version__}
+            "torch": str(torch.__version__)}  # a plain str: checkpoints load with weights_only
 
 
 def describe(path: str = CPUINFO) -> str:

@@ -164,12 +164,23 @@ def kept_rows(results_dir: Path | None, name: str, weights: list[str], train_sta
     return rows
 
 
-def keep_row(results_dir: Path, name: str, weights: str, train_stamp: dict, cache: Path) -> None:
-    """Copy one evaluation cache into ``--results``, with the training settings."""
+def trained_machines(ckpt: Path) -> list[dict]:
+    """The machines a checkpoint's run trained on (train.py keeps one per start and resume: the
+    env steps it began at, the CPU, the torch build, the device, whether the CNN ran in
+    bfloat16); [] for checkpoints from before they were kept."""
+    import torch
+
+    return list(torch.load(ckpt, map_location="cpu", weights_only=True).get("machines", []))
+
+
+def keep_row(results_dir: Path, name: str, weights: str, train_stamp: dict, cache: Path,
+             machines: list[dict]) -> None:
+    """Copy one evaluation cache into ``--results``, with the training settings and the machines
+    it trained on (a record only: rows are reused and pooled by their settings, not by machine)."""
     saved = json.loads(cache.read_text())
     path = result_path(results_dir, name, weights)
     tmp = path.with_name(path.name + ".part")
-    tmp.write_text(json.dumps({"train": train_stamp, **saved}, indent=1) + "\n")
+    tmp.write_text(json.dumps({"train": train_stamp, **saved, "machines": machines}, indent=1) + "\n")
     os.replace(tmp, path)
 
 
@@ -273,7 +284,7 @@ def main(argv=None) -> int:
             _, res = evaluate(args, model, ["--checkpoint", str(ckpt), "--weights", w], cache,
                               {**counters, **eval_stamp})
             if results_dir is not None:
-                keep_row(results_dir, name, w, train_stamp, cache)
+                keep_row(results_dir, name, w, train_stamp, cache, trained_machines(ckpt))
             rows.append((row_label(model, counters, w), res))
     if args.references:
         for policy in ("expert", "random"):

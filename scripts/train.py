@@ -523,6 +523,12 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
               f"episodes={counters['episodes']} stage={stages[counters['stage']]} "
               f"stage_steps={counters['stage_steps']}")
 
+    # The machine of each start and resume (a run resumed elsewhere trains on with another CPU,
+    # and --amp-bf16 auto may then resolve otherwise); kept in every checkpoint.
+    machines = list((checkpoint or {}).get("machines", []))
+    machines.append({"env_steps": counters["env_steps"], **machine.record(), "device": str(device),
+                     "amp_bf16": learner.amp_bf16})
+
     logger = Logger(run_dir, args)
     interrupted = False
 
@@ -555,6 +561,7 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
                 "rng": capture_rng(rng), "config": dataclasses.asdict(args),
                 "model_config": dataclasses.asdict(model_cfg),
                 "recent": {"returns": [float(r) for r in recent_returns], "success": [bool(x) for x in recent_success]},
+                "machines": machines,
             })
             last_checkpoint = counters["env_steps"]
         except CheckpointWriteError as err:

@@ -46,7 +46,7 @@ def test_a_cpu_with_amx_is_named_with_its_extensions(tmp_path):
     assert machine.has_amx_bf16(path)
     r = machine.record(path)
     assert r["isa"] == ["avx2", "fma", "avx512f", "avx512_bf16", "avx512_vnni", "amx_bf16", "amx_tile"]
-    assert r["torch"] == torch.__version__ and r["cpus"] == machine.usable_cpus()
+    assert r["torch"] == torch.__version__ and type(r["torch"]) is str and r["cpus"] == machine.usable_cpus()
     line = machine.describe(path)
     assert line.startswith("machine: Intel(R) Xeon(R) Platinum 8488C, ")
     assert "avx2+fma+avx512f+avx512_bf16+avx512_vnni+amx_bf16+amx_tile" in line and "(no " not in line

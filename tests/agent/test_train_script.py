@@ -17,6 +17,9 @@ import numpy as np
 import pytest
 import torch
 
+from agent import machine
+from agent.dqn import resolve_amp_bf16
+
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / "scripts" / "train.py"
 TINY = ["--encoder", "small", "--buffer-size", "2000", "--learning-starts", "40", "--batch-size", "8",
@@ -119,6 +122,13 @@ def test_train_curriculum_then_resume(tmp_path):
     assert c1["episodes"] > 0 and len(saved["recent"]["success"]) == min(100, c2["episodes"])
     assert len(saved["recent"]["returns"]) == len(saved["recent"]["success"])
     assert saved["config"]["average_horizon"] == 8 and "averaged" in saved["learner"]  # kept on resume
+    # One machine record per start and resume: where each part trained, and in what precision.
+    record = machine.record()
+    assert [m["env_steps"] for m in saved["machines"]] == [0, c1["env_steps"]]
+    for m in saved["machines"]:
+        assert {k: m[k] for k in record} == record
+        assert m["device"] == "cpu" and m["amp_bf16"] is resolve_amp_bf16("auto")
+    assert machine.describe() in second.stdout
 
 
 def test_sigint_saves_before_exit(tmp_path):

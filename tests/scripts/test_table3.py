@@ -9,6 +9,8 @@ from pathlib import Path
 
 import torch
 
+from agent import machine
+
 ROOT = Path(__file__).resolve().parents[2]
 TINY = ["--encoder=small", "--buffer-size=2000", "--learning-starts=40", "--batch-size=8", "--max-steps=15",
         "--log-every=20", "--eval-episodes=0", "--progress=false", "--torch-threads=1", "--num-envs=2"]
@@ -70,6 +72,10 @@ def test_table3_results_folder_keeps_rows_whose_runs_are_gone(tmp_path):
                              "train_arg": ["--average-horizon=8", *TINY],
                              "train_defaults": table3_mod.train_defaults()}
     assert kept["stamp"]["env_steps"] >= 120 and kept["stamp"]["episodes"] == 1
+    # the machine it trained on, as the run's checkpoint keeps it (one start, no resume)
+    ckpt = torch.load(tmp_path / "runs" / "t_rnn" / "checkpoint.pt", map_location="cpu", weights_only=True)
+    assert kept["machines"] == ckpt["machines"] and len(kept["machines"]) == 1
+    assert kept["machines"][0]["env_steps"] == 0 and kept["machines"][0]["cpu"] == machine.cpu_model()
     text = (tmp_path / "runs" / "t_table3.md").read_text()
 
     shutil.rmtree(tmp_path / "runs" / "t_rnn")  # a later session: this run's folder is gone
