@@ -107,13 +107,24 @@ def run_to_the_end(cmd: list[str]) -> tuple[int, bool]:
             interrupted = True
 
 
-def trained_counters(ckpt: Path) -> dict:
-    """What identifies a checkpoint's trained state for reusing its evaluation (a finished run that
-    is resumed saves its file again, unchanged)."""
+def trained_state(ckpt: Path) -> tuple[dict, list[dict]]:
+    """A checkpoint's counters that identify its trained state for reusing its evaluation (a
+    finished run that is resumed saves its file again, unchanged), and the machines its run trained
+    on (train.py keeps one per start and resume: the env steps it began at, the CPU, the torch
+    build, the device, whether the CNN ran in bfloat16, the transitions its replay began with);
+    no machines for checkpoints from before they were kept."""
     import torch
 
-    counters = torch.load(ckpt, map_location="cpu", weights_only=True)["counters"]
-    return {k: counters[k] for k in ("env_steps", "updates", "episodes", "stage", "stage_steps")}
+    saved = torch.load(ckpt, map_location="cpu", weights_only=True)
+    counters = {k: saved["counters"][k] for k in ("env_steps", "updates", "episodes", "stage", "stage_steps")}
+    return counters, list(saved.get("machines", []))
+
+
+def refilled_resumes(machines: list[dict], env_steps: int) -> list[int]:
+    """The env steps of each resume that began with an empty replay (no replay file, or one that
+    did not match) and trained on before the run's ``env_steps``: a row's reader should know that
+    this part learned from a refilled buffer."""
+    return [m["env_steps"] for m in machines if 0 < m["env_steps"] < env_steps and m.get("replay") == 0]
 
 
 def evaluate(args, label: str, policy_args: list[str], cache: Path, stamp: dict) -> tuple[str, dict]:
@@ -162,15 +173,6 @@ def kept_rows(results_dir: Path | None, name: str, weights: list[str], train_sta
         except (OSError, json.JSONDecodeError, KeyError, TypeError, AttributeError):
             return None
     return rows
-
-
-def trained_machines(ckpt: Path) -> list[dict]:
-    """The machines a checkpoint's run trained on (train.py keeps one per start and resume: the
-    env steps it began at, the CPU, the torch build, the device, whether the CNN ran in
-    bfloat16); [] for checkpoints from before they were kept."""
-    import torch
-
-    return list(torch.load(ckpt, map_location="cpu", weights_only=True).get("machines", []))
 
 
 def keep_row(results_dir: Path, name: str, weights: str, train_stamp: dict, cache: Path,
@@ -278,13 +280,16 @@ def main(argv=None) -> int:
                   file=sys.stderr)
             return 1
         ckpt = Path(args.runs_dir) / f"{args.prefix}_{model}" / "checkpoint.pt"
-        counters = trained_counters(ckpt)
+        counters, machines = trained_state(ckpt)
+        for at in refilled_resumes(machines, counters["env_steps"]):
+            print(f"table3: {model}: note: its run resumed at {at} env steps without its replay; it trained on "
+                  "from a refilled buffer", flush=True)
         for w in weights:
             cache = ckpt.parent / ("table3_eval.json" if w == "online" else f"table3_eval_{w}.json")
             _, res = evaluate(args, model, ["--checkpoint", str(ckpt), "--weights", w], cache,
                               {**counters, **eval_stamp})
             if results_dir is not None:
-                keep_row(results_dir, name, w, train_stamp, cache, trained_machines(ckpt))
+                keep_row(results_dir, name, w, train_stamp, cache, machines)
             rows.append((row_label(model, counters, w), res))
     if args.references:
         for policy in ("expert", "random"):

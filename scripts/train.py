@@ -524,10 +524,12 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
               f"stage_steps={counters['stage_steps']}")
 
     # The machine of each start and resume (a run resumed elsewhere trains on with another CPU,
-    # and --amp-bf16 auto may then resolve otherwise); kept in every checkpoint.
+    # and --amp-bf16 auto may then resolve otherwise), and the transitions its replay began with
+    # (0 on a resume without the replay: that part learned from a refilled buffer); kept in every
+    # checkpoint.
     machines = list((checkpoint or {}).get("machines", []))
     machines.append({"env_steps": counters["env_steps"], **machine.record(), "device": str(device),
-                     "amp_bf16": learner.amp_bf16})
+                     "amp_bf16": learner.amp_bf16, "replay": len(rb)})
 
     logger = Logger(run_dir, args)
     interrupted = False

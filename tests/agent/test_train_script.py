@@ -125,6 +125,8 @@ def test_train_curriculum_then_resume(tmp_path):
     # One machine record per start and resume: where each part trained, and in what precision.
     record = machine.record()
     assert [m["env_steps"] for m in saved["machines"]] == [0, c1["env_steps"]]
+    restored = int(re.search(r"replay: (\d+) transitions from", second.stdout)[1])
+    assert restored > 0 and [m["replay"] for m in saved["machines"]] == [0, restored]
     for m in saved["machines"]:
         assert {k: m[k] for k in record} == record
         assert m["device"] == "cpu" and m["amp_bf16"] is resolve_amp_bf16("auto")
@@ -160,6 +162,9 @@ def test_sigint_saves_before_exit(tmp_path):
     _run(["--run-name", "sig", "--runs-dir", str(tmp_path), "--resume", "--pickup-steps", str(c["env_steps"] + 80)])
     c2 = _counters(tmp_path / "sig" / "checkpoint.pt")
     assert c2["env_steps"] >= c["env_steps"] + 80 and c2["updates"] > c["updates"]
+    # and the checkpoint says that this part began with an empty replay
+    machines = torch.load(tmp_path / "sig" / "checkpoint.pt", weights_only=True)["machines"]
+    assert [(m["env_steps"], m["replay"]) for m in machines] == [(0, 0), (c["env_steps"], 0)]
 
 
 def test_a_save_that_cannot_be_written_warns_keeps_the_last_one_and_fails_at_the_end(tmp_path):

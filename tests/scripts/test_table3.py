@@ -44,9 +44,11 @@ def test_table3_trains_evaluates_and_resumes(tmp_path):
         assert len(values) == 6 and all(0.0 <= v <= 1.0 for v in values), row
     assert "--pickup-steps 60 --place-slice-steps 60" in text
 
+    (tmp_path / "t_ours" / "replay.npz").unlink()  # resumed without its replay, but with nothing left to train
     again = table3(*args, runs=tmp_path)
     assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
     assert again.stdout.count("evaluation reused") == 4
+    assert "without its replay" not in again.stdout
     for model in ("ours", "rnn"):
         ckpt = torch.load(tmp_path / f"t_{model}" / "checkpoint.pt", map_location="cpu", weights_only=True)
         assert ckpt["counters"]["env_steps"] == counters[model]["env_steps"]
@@ -97,6 +99,20 @@ def test_table3_results_folder_keeps_rows_whose_runs_are_gone(tmp_path):
                                 eval_stamp) is None
     (results / "t_rnn_averaged.json").write_text("{not json")
     assert table3_mod.kept_rows(results, "t_rnn", ["online", "averaged"], train_stamp, eval_stamp) is None
+
+
+def test_refilled_resumes_names_the_parts_that_trained_from_an_empty_replay():
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import table3 as table3_mod
+
+    record = machine.record()
+    machines = [{"env_steps": 0, **record, "replay": 0},  # a start: empty, as every start is
+                {"env_steps": 100, **record, "replay": 95},  # resumed with its replay
+                {"env_steps": 150, **record, "replay": 0},  # resumed without it, and trained on
+                {"env_steps": 300, **record, "replay": 0},  # resumed finished: nothing trained after
+                {"env_steps": 200, **record}]  # a record from before the replay was kept
+    assert table3_mod.refilled_resumes(machines, 300) == [150]
+    assert table3_mod.refilled_resumes([], 300) == []
 
 
 def test_table3_refuses_bad_arguments(tmp_path):
