@@ -66,6 +66,21 @@ def resolve_amp_bf16(value: bool | str, device: torch.device | str = "cpu") -> b
     raise ValueError(f"amp_bf16 must be auto, on or off; got {value!r}")
 
 
+def amp_bf16_warning(value: bool | str, device: torch.device | str = "cpu",
+                     cpuinfo: str = machine.CPUINFO) -> str | None:
+    """A warning where ``--amp-bf16 on`` asks for the bfloat16 CNN on a CPU learner without AMX
+    bfloat16 tiles, where it is slower than float32, not faster (about 6x per update on an
+    AVX2-only AMD EPYC: ``scripts/bench_update.py``, 398 against 63.6 ms); None otherwise. ``auto``
+    never warns: it turns bfloat16 on only with AMX."""
+    if isinstance(value, str) and value.strip().lower() == "auto":
+        return None
+    if not resolve_amp_bf16(value, device) or torch.device(device).type != "cpu" or machine.has_amx_bf16(cpuinfo):
+        return None
+    return ("--amp-bf16 on: this CPU has no AMX bfloat16 tiles, and without them the bfloat16 CNN is slower than "
+            "float32, not faster (about 6x per update on an AVX2-only AMD EPYC, by scripts/bench_update.py); "
+            "--amp-bf16 auto (the default) leaves it off on such CPUs")
+
+
 def valid_actions(obs: Mapping[str, torch.Tensor], num_objects: int) -> torch.Tensor:
     """(B, A) bool: interactions on objects in view (the model's own mask), narrowed by the env's
     ``action_mask`` when the observation carries one. Without the env's mask, a no-op (a failed

@@ -53,7 +53,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from agent import machine  # noqa: E402
 from agent.checkpoint import (CheckpointError, CheckpointWriteError, capture_rng, check_model_config,  # noqa: E402
                               load_checkpoint, load_replay, restore_rng, save_checkpoint, save_replay)
-from agent.dqn import DoubleDQN, batch_to_torch, linear_schedule, resolve_amp_bf16  # noqa: E402
+from agent.dqn import DoubleDQN, amp_bf16_warning, batch_to_torch, linear_schedule, resolve_amp_bf16  # noqa: E402
 from agent.models import ENCODERS, MODEL_NAMES, TEXT_ENCODERS, ModelConfig  # noqa: E402
 from agent.obs import ObsEncoder, to_tensors, word_dropout  # noqa: E402
 from agent.replay import ReplayBuffer  # noqa: E402
@@ -493,6 +493,9 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
     learner = DoubleDQN(model_cfg, lr=args.learning_rate, adam_eps=args.adam_eps, max_grad_norm=args.max_grad_norm,
                         target_update_period=args.target_update_period, tau=args.tau, device=device,
                         amp_bf16=resolve_amp_bf16(args.amp_bf16, device), average_horizon=args.average_horizon)
+    warning = amp_bf16_warning(args.amp_bf16, device)
+    if warning:
+        print(f"warning: {warning}", file=sys.stderr)
     rb = ReplayBuffer(args.buffer_size, args.num_envs, max_objects=kitchen_mj.MAX_VISIBLE,
                       max_tokens=language.MAX_TOKENS, n_step=args.n_step, gamma=args.gamma,
                       num_actions=kitchen_mj.NUM_ACTIONS if args.env_mask else 0)

@@ -74,6 +74,20 @@ def test_an_arm_cpu_and_an_unreadable_cpuinfo(tmp_path):
 
 
 @pytest.mark.skipif(not os.path.exists(machine.CPUINFO), reason="needs Linux /proc/cpuinfo")
+def test_amp_bf16_on_warns_only_on_a_cpu_learner_without_amx(tmp_path):
+    amx, avx2 = _write(tmp_path, INTEL_AMX), str(tmp_path / "avx2")
+    (tmp_path / "avx2").write_text(AMD_AVX2)
+    message = dqn.amp_bf16_warning("on", "cpu", avx2)
+    assert message is not None and "no AMX" in message and "--amp-bf16 auto" in message
+    assert dqn.amp_bf16_warning(True, "cpu", avx2) == message  # a boolean from an older config
+    assert dqn.amp_bf16_warning("on", "cpu", amx) is None  # AMX: where bfloat16 is the fast path
+    for quiet in ("off", "auto", False):  # auto turns it on only with AMX
+        assert dqn.amp_bf16_warning(quiet, "cpu", avx2) is None
+    assert dqn.amp_bf16_warning("on", "meta", avx2) is None  # not a CPU learner
+    with pytest.raises(ValueError, match="auto, on or off"):
+        dqn.amp_bf16_warning("maybe", "cpu", avx2)
+
+
 def test_this_machine(tmp_path):
     r = machine.record()
     assert r["cpu"] and r["cpu"] != "unknown"

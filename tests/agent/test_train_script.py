@@ -133,6 +133,18 @@ def test_train_curriculum_then_resume(tmp_path):
     assert machine.describe() in second.stdout
 
 
+def test_amp_bf16_on_runs_in_bfloat16_and_warns_where_the_cpu_has_no_amx(tmp_path):
+    """--amp-bf16 on trains the CNN in bfloat16 on any CPU, and says so on stderr where that is
+    the slow path (no AMX tiles): what this machine's flags call for, either way."""
+    proc = _run(["--run-name", "bf16", "--runs-dir", str(tmp_path), "--num-envs", "1", "--vector", "sync",
+                 "--curriculum", "pickup", "--pickup-steps", "60", "--save-replay", "false", "--amp-bf16", "on",
+                 *TINY])
+    warned = "warning: --amp-bf16 on: this CPU has no AMX bfloat16 tiles" in proc.stderr
+    assert warned is not machine.has_amx_bf16(), proc.stderr[-2000:]
+    saved = torch.load(tmp_path / "bf16" / "checkpoint.pt", weights_only=True)
+    assert [m["amp_bf16"] for m in saved["machines"]] == [True] and saved["counters"]["updates"] > 0
+
+
 def test_sigint_saves_before_exit(tmp_path):
     env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
     args = ["--run-name", "sig", "--runs-dir", str(tmp_path), "--num-envs", "1", "--vector", "sync",
