@@ -342,11 +342,22 @@ def evaluate(learner: DoubleDQN, encoder: ObsEncoder, env: gym.Env, episodes: in
 
 # --------------------------------------------------------------------- logging
 class Logger:
-    """Scalars to TensorBoard and to metrics.csv (step, tag, value, wall_time)."""
+    """Scalars to TensorBoard and to metrics.csv (step, tag, value, wall_time).
 
-    def __init__(self, run_dir: Path, args: Args):
-        self.writer = SummaryWriter(str(run_dir))
+    ``resume_step``: the env steps of the checkpoint a resumed run continues from. A run that
+    died after its last checkpoint (killed, out of memory, a power cut) had logged steps past it,
+    which the resumed run logs again; so those are dropped: metrics.csv keeps its rows up to
+    ``resume_step`` (rewritten atomically), and TensorBoard hides the earlier events after it
+    (``SummaryWriter(purge_step=)``)."""
+
+    def __init__(self, run_dir: Path, args: Args, resume_step: int | None = None):
         path = run_dir / "metrics.csv"
+        purge = None
+        if resume_step is not None:
+            purge = resume_step + 1  # TensorBoard hides steps >= purge_step
+            if path.exists():
+                _drop_csv_rows_after(path, resume_step)
+        self.writer = SummaryWriter(str(run_dir), purge_step=purge)
         new = not path.exists()
         self.file = open(path, "a", newline="")
         self.csv = csv.writer(self.file)
@@ -366,6 +377,25 @@ class Logger:
     def close(self) -> None:
         self.writer.close()
         self.file.close()
+
+
+def _drop_csv_rows_after(path: Path, step: int) -> None:
+    """Rewrite metrics.csv without its rows past ``step`` and without partial ones (the last line
+    of a run killed while writing it), through a temporary file, then a rename; left as it is
+    when it has neither."""
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+
+    def kept(row: list[str]) -> bool:
+        return len(row) == 4 and row[0].isdigit() and int(row[0]) <= step
+
+    keep = [row for row in rows[1:] if kept(row)]
+    if len(keep) == len(rows) - 1:
+        return
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", newline="") as f:
+        csv.writer(f).writerows(rows[:1] + keep)
+    os.replace(tmp, path)
 
 
 class Profiler:
@@ -534,7 +564,7 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
     machines.append({"env_steps": counters["env_steps"], **machine.record(), "device": str(device),
                      "amp_bf16": learner.amp_bf16, "replay": len(rb)})
 
-    logger = Logger(run_dir, args)
+    logger = Logger(run_dir, args, resume_step=counters["env_steps"] if checkpoint is not None else None)
     interrupted = False
 
     def on_sigint(signum, frame):

@@ -99,6 +99,15 @@ def test_train_curriculum_then_resume(tmp_path):
         wrong.stderr[-2000:]
     assert _counters(run / "checkpoint.pt") == c1
 
+    # What a run killed after its last checkpoint leaves: log rows and events past it (which the
+    # resumed run will log again), and a half-written last line.
+    lost = c1["env_steps"] + 10_000
+    from torch.utils.tensorboard import SummaryWriter
+    with SummaryWriter(str(run)) as crashed:
+        crashed.add_scalar("charts/episode_return", 99.0, lost)
+    with open(run / "metrics.csv", "a") as f:
+        f.write(f"{lost},charts/episode_return,99,0.0\n{lost},losses/td")
+
     # (the resumed part steps its async envs without overlapping them with the updates)
     second = _run(["--run-name", "tiny", "--runs-dir", runs, "--resume", "--place-slice-steps", "120",
                    "--overlap", "false"])
@@ -116,6 +125,16 @@ def test_train_curriculum_then_resume(tmp_path):
     rows2 = _csv(run / "metrics.csv")
     assert len(rows2) > len(rows)
     assert all(int(r["step"]) >= c1["env_steps"] for r in rows2[len(rows):])
+    assert rows2[:len(rows)] == rows  # the rows up to the checkpoint, as they were
+    # and the killed part's rows and events are gone: the CSV's and TensorBoard's steps end at the resumed run's
+    assert max(int(r["step"]) for r in rows2) <= c2["env_steps"] \
+        and all(None not in r and None not in r.values() for r in rows2)  # no partial or merged lines
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    events = EventAccumulator(str(run), size_guidance={"scalars": 0})
+    events.Reload()
+    returns = [e.step for e in events.Scalars("charts/episode_return")]
+    assert lost not in returns and max(returns) <= c2["env_steps"]
+    assert any(step <= c1["env_steps"] for step in returns) and any(step > c1["env_steps"] for step in returns)
     saved = torch.load(run / "checkpoint.pt", weights_only=True)
     assert saved["config"]["n_step"] == 2 and saved["config"]["place_slice_steps"] == 120
     # The last-100 window behind charts/success_rate carried on through the resume.
