@@ -16,6 +16,7 @@ checkpoints to ``runs/<run_name>/checkpoint.pt`` (+ ``replay.npz``). Ctrl-C save
 
 from __future__ import annotations
 
+import io
 import os
 
 # Read by MuJoCo / Mesa when the GL library loads, so set before anything imports them; the
@@ -51,8 +52,8 @@ from tqdm import tqdm
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from agent import machine  # noqa: E402
-from agent.checkpoint import (CheckpointError, CheckpointWriteError, capture_rng, check_model_config,  # noqa: E402
-                              load_checkpoint, load_replay, restore_rng, save_checkpoint, save_replay)
+from agent.checkpoint import (CheckpointError, CheckpointWriteError, atomic_write, capture_rng,  # noqa: E402
+                              check_model_config, load_checkpoint, load_replay, restore_rng, save_checkpoint, save_replay)
 from agent.dqn import DoubleDQN, amp_bf16_warning, batch_to_torch, linear_schedule, resolve_amp_bf16  # noqa: E402
 from agent.models import ENCODERS, MODEL_NAMES, TEXT_ENCODERS, ModelConfig  # noqa: E402
 from agent.obs import ObsEncoder, to_tensors, word_dropout  # noqa: E402
@@ -392,10 +393,9 @@ def _drop_csv_rows_after(path: Path, step: int) -> None:
     keep = [row for row in rows[1:] if kept(row)]
     if len(keep) == len(rows) - 1:
         return
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", newline="") as f:
-        csv.writer(f).writerows(rows[:1] + keep)
-    os.replace(tmp, path)
+    text = io.StringIO(newline="")
+    csv.writer(text).writerows(rows[:1] + keep)
+    atomic_write(path, lambda f: f.write(text.getvalue().encode()), keep_prev=False)
 
 
 class Profiler:
