@@ -5,6 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -48,8 +49,19 @@ def test_evaluate_prints_table_3():
 
 
 def test_make_pictures_writes_both_pictures(tmp_path):
-    out = run("scripts/make_pictures.py")
-    assert "kitchen.png" in out and "egocentric_strip.png" in out
+    out = run("scripts/make_pictures.py", "--out-dir", str(tmp_path))
+    assert str(tmp_path / "kitchen.png") in out and str(tmp_path / "egocentric_strip.png") in out
+    overview = cv2.imread(str(tmp_path / "kitchen.png"))
+    strip = cv2.imread(str(tmp_path / "egocentric_strip.png"))
+    assert overview is not None and overview.shape == (480, 640, 3) and overview.std() > 10
+    # 8 frames of 84x84, each padded by 2 pixels, doubled
+    assert strip is not None and strip.shape == (2 * 88, 2 * 8 * 88, 3)
+    frames = [strip[4:-4, 2 * 88 * k + 4:2 * 88 * (k + 1) - 4] for k in range(8)]
+    assert all(f.std() > 5 for f in frames)
+    assert not np.array_equal(frames[0], frames[-1])  # the expert moved between the first and last frame
+    missing = subprocess.run([sys.executable, "scripts/make_pictures.py", "--out-dir", str(tmp_path / "nope")],
+                             cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert missing.returncode != 0 and "is not an existing folder" in missing.stderr
 
 
 def test_plot_learning_overlays_runs_and_refuses_a_foreign_csv(tmp_path):
