@@ -366,7 +366,7 @@ def test_sanitize_rejects_bad_args():
 
 
 def test_charset_fits_gymnasium_text_space():
-    gym = pytest.importorskip("gymnasium")
+    import gymnasium as gym
     space = gym.spaces.Text(max_length=200, min_length=0, charset=L.CHARSET)
     for d in descriptions():
         assert space.contains(d.text)
@@ -385,19 +385,25 @@ def test_renamed_pickup_descriptions_name_only_the_new_object_and_use_training_w
         own = [d.text for d in descriptions(split="train", task=f"pickup {obj}")]
         assert len(pool) == 40 and len(own) == 4 and set(own) <= set(pool)
         for text in pool:
-            assert L.mentions_pickup_object(text, obj), text
+            # checked with this file's own list of how objects are named, not the renamer's pattern
+            assert _mentions(L.tokenize(text), obj) and L.mentions_pickup_object(text, obj), text
             assert all(w in vocab for w in L.tokenize(text)), text
         for old in names:
             if old != obj:
                 for d in descriptions(split="train", task=f"pickup {old}"):
                     renamed = L.rename_pickup_object(d.text, old, obj)
-                    assert renamed in pool and not L.mentions_pickup_object(renamed, old)
+                    assert renamed in pool, renamed
+                    assert not _mentions(L.tokenize(renamed), old), (d.text, renamed)
+                    assert not L.mentions_pickup_object(renamed, old), (d.text, renamed)
     # distractors stay; "knife" alone is the kitchen knife, never the butter knife
     assert L.rename_pickup_object("Get the leafy lettuce next to the potato.", "lettuce", "tomato") == \
         "Get the leafy tomato next to the potato."
     assert L.rename_pickup_object("Get the butter knife near the knife.", "knife", "spoon") == \
         "Get the butter knife near the spoon."
     assert L.rename_pickup_object("There is a loaf of bread.", "bread", "butterknife") == "There is a butter knife."
+    # a name the renamer does not know would leave the old object in the text: it refuses instead
+    with pytest.raises(ValueError, match="does not name the bread"):
+        L.rename_pickup_object("Pick up the loaf.", "bread", "apple")
 
 
 def test_rename_pickup_object_refuses_unknown_objects_and_texts_without_the_object():
