@@ -307,16 +307,25 @@ def test_renaming_wraps_only_training_envs_of_a_stage_with_pickups():
             env.close()
 
 
-@pytest.mark.parametrize("bad", [["--model", "transformer"], ["--curriculum", "slice"], ["--resume"],
-                                 ["--encoder", "resnet"], ["--text-encoder", "lstm"], ["--average-horizon", "3"],
-                                 ["--name-swap", "1.5"]])
-def test_bad_arguments_exit_with_a_message(bad):
+@pytest.mark.parametrize("bad, message", [
+    (["--model", "transformer"],
+     "--model must be one of ours, no_cross_modal, full, rnn, gated_attention, got 'transformer'"),
+    (["--curriculum", "slice"], "--curriculum takes stages from pickup, place_slice, got 'slice'"),
+    (["--resume"], "--resume needs --run-name"),
+    (["--encoder", "resnet"], "--encoder must be one of nature, small, got 'resnet'"),
+    (["--text-encoder", "lstm"], "--text-encoder must be one of gru, bigru, got 'lstm'"),
+    (["--average-horizon", "3"], "--average-horizon must be 0 (no average) or at least 4 updates, got 3"),
+    (["--name-swap", "1.5"], "--name-swap must be a probability in [0, 1], got 1.5"),
+])
+def test_bad_arguments_exit_with_a_message(bad, message):
+    """Each bad argument is refused with its own message (what was wrong and what is accepted),
+    before anything is created: not a traceback, and not another argument's complaint."""
     proc = subprocess.run([sys.executable, str(SCRIPT), *bad, "--runs-dir", "/nonexistent"], cwd=ROOT,
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode != 0
-    assert re.search(r"--model|--curriculum|--resume|--encoder must|--text-encoder must|--average-horizon must|--name-swap must",
-                     proc.stderr), \
-        proc.stderr[-2000:]
+    assert message in proc.stderr, proc.stderr[-2000:]
+    assert "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    assert not Path("/nonexistent").exists()
 
 
 def test_physics_error_episode_is_written_for_replay_episode(tmp_path):
