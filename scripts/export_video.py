@@ -45,11 +45,13 @@ def compose(ego: np.ndarray, video: np.ndarray, lines: list[tuple[str, tuple]]) 
 
 def make_policy(kind: str, core: KitchenCore, rng: np.random.Generator, checkpoint: str | None,
                 weights: str = "auto"):
+    """(reset, act, label) of the policy that acts; the label names it in the summary line (a
+    checkpoint's with the weights that act, which ``auto`` resolves)."""
     if kind == "expert":
         expert = Expert(core)
-        return expert.reset, lambda obs, info: expert.act()
+        return expert.reset, lambda obs, info: expert.act(), "expert"
     if kind == "random":
-        return (lambda: None), lambda obs, info: int(rng.choice(np.flatnonzero(info["action_mask"])))
+        return (lambda: None), lambda obs, info: int(rng.choice(np.flatnonzero(info["action_mask"]))), "random"
     if kind == "checkpoint":
         if not checkpoint:
             raise SystemExit("--policy checkpoint needs --checkpoint PATH")
@@ -62,7 +64,7 @@ def make_policy(kind: str, core: KitchenCore, rng: np.random.Generator, checkpoi
             policy = GreedyPolicy.from_checkpoint(checkpoint, weights=weights)
         except (CheckpointError, ValueError) as e:
             raise SystemExit(f"export_video.py: {e}") from None
-        return policy.reset, policy.act
+        return policy.reset, policy.act, f"checkpoint ({policy.meta['weights']} weights)"
     raise SystemExit(f"unknown --policy {kind!r}; choose expert, random or checkpoint")
 
 
@@ -87,7 +89,7 @@ def main(argv=None):
     split = "train" if task.tag in ("pickup", "seen") else task.tag
     core = KitchenCore(split=split, task=task.name, max_steps=args.max_steps)
     rng = np.random.default_rng(args.seed)
-    reset_policy, act = make_policy(args.policy, core, rng, args.checkpoint, args.weights)
+    reset_policy, act, label = make_policy(args.policy, core, rng, args.checkpoint, args.weights)
     camera = VideoCamera(core.sim, PANEL, 480)
     out = Path(args.out or f"videos/{task.name.replace(' ', '_')}_{args.policy}.mp4")
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -120,7 +122,7 @@ def main(argv=None):
     camera.close()
     core.close()
     wins = sum(s for s, _, _ in summary)
-    print(f"wrote {out}: {args.episodes} episode(s) of {task.name!r} by {args.policy}, "
+    print(f"wrote {out}: {args.episodes} episode(s) of {task.name!r} by {label}, "
           f"success {wins}/{args.episodes}, steps {[n for _, n, _ in summary]}")
 
 

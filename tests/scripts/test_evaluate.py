@@ -157,12 +157,24 @@ def test_export_video_of_a_checkpoint_picks_its_weights(tmp_path):
     plain, _ = _checkpoint(tmp_path, average_horizon=0)
     common = [sys.executable, "scripts/export_video.py", "--task", "pickup apple", "--policy", "checkpoint",
               "--max-steps", "3", "--fps", "1"]
-    for ckpt, weights in ((path, "averaged"), (plain, "auto")):
-        out = tmp_path / f"{weights}.mp4"
+    # auto takes the averaged weights where the run kept them, else the online ones
+    for k, (ckpt, weights, acted) in enumerate(((path, "averaged", "averaged"), (path, "online", "online"),
+                                                 (path, "auto", "averaged"), (plain, "auto", "online"))):
+        out = tmp_path / f"{k}.mp4"
         res = subprocess.run([*common, "--checkpoint", str(ckpt), "--weights", weights, "--out", str(out)],
                              cwd=ROOT, capture_output=True, text=True, timeout=300)
         assert res.returncode == 0, res.stderr[-2000:]
+        assert f"'pickup apple' by checkpoint ({acted} weights)" in res.stdout, (weights, res.stdout)
         assert out.stat().st_size > 1000
+    # and the net that acts holds those weights (the core is only the expert's)
+    spec = importlib.util.spec_from_file_location("export_video_script", ROOT / "scripts" / "export_video.py")
+    export_video = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(export_video)
+    _, learner = _checkpoint(tmp_path, average_horizon=8)  # the same seed and noise: the same weights
+    for ckpt, weights, net in ((path, "auto", learner.averaged), (path, "online", learner.online)):
+        _, act, label = export_video.make_policy("checkpoint", None, np.random.default_rng(0), str(ckpt), weights)
+        acting = act.__self__.model.state_dict()
+        assert all(torch.equal(acting[k], v) for k, v in net.state_dict().items()), (weights, label)
     bad = subprocess.run([*common, "--checkpoint", str(plain), "--weights", "averaged", "--out",
                           str(tmp_path / "x.mp4")], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert bad.returncode != 0 and "has no averaged weights" in bad.stderr, bad.stderr[-2000:]
