@@ -178,7 +178,7 @@ def test_hard_and_polyak_target_updates():
 
 def test_fused_adam_and_channels_last():
     learner = _learner()
-    assert learner.optimizer.defaults.get("fused") in (True, None)
+    assert learner.optimizer.defaults.get("fused") is True  # torch 2.13 CPU has the fused kernel
     conv = [m for m in learner.online.modules() if isinstance(m, nn.Conv2d)]
     assert conv and all(m.weight.is_contiguous(memory_format=torch.channels_last) for m in conv)
 

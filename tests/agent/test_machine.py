@@ -73,7 +73,6 @@ def test_an_arm_cpu_and_an_unreadable_cpuinfo(tmp_path):
     assert "extensions unknown" in machine.describe(missing) and not machine.has_amx_bf16(missing)
 
 
-@pytest.mark.skipif(not os.path.exists(machine.CPUINFO), reason="needs Linux /proc/cpuinfo")
 def test_amp_bf16_on_warns_only_on_a_cpu_learner_without_amx(tmp_path):
     amx, avx2 = _write(tmp_path, INTEL_AMX), str(tmp_path / "avx2")
     (tmp_path / "avx2").write_text(AMD_AVX2)

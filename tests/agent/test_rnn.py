@@ -153,7 +153,7 @@ def test_backend_choice_errors_are_clear(monkeypatch):
 
 def test_kernel_build_is_cached_and_a_failing_compiler_is_reported(tmp_path):
     cc = cgru._compiler()
-    assert cc is not None, "the test machine needs a C compiler (setup installs none; Debian has gcc)"
+    assert cc is not None, "the test machine needs a C compiler (scripts/setup.sh installs gcc where there is none)"
     first = cgru.build(cc, tmp_path)
     stamp = first.stat().st_mtime_ns
     assert cgru.build(cc, tmp_path) == first and first.stat().st_mtime_ns == stamp
