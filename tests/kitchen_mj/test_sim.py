@@ -412,3 +412,25 @@ def test_recorded_piles_in_a_pan_settle_without_launching_anything():
                         sim.model.body(b).name
         finally:
             core.close()
+
+
+def test_the_agent_sees_only_visual_geoms(sim):
+    """The egocentric renderer draws the visual geoms (group 2) and static scenery, never the
+    collision geoms (group 3) nor hidden ones (group 5): checked on the segmentation render of the
+    same scene the agent's frame uses, from poses all over the kitchen."""
+    m = sim.model
+    sim.reset(np.random.default_rng(11))
+    poses = all_poses(sim)
+    drawn_groups = set()
+    r = sim._renderer
+    for p in poses[:: max(1, len(poses) // 40)]:
+        sim.set_pose(p)
+        r.update_scene(sim.data, camera=sim.cam_id)
+        r.enable_segmentation_rendering()
+        seg = r.render()
+        r.disable_segmentation_rendering()
+        geoms = np.unique(seg[:, :, 0][seg[:, :, 1] == mujoco.mjtObj.mjOBJ_GEOM])
+        drawn_groups |= set(m.geom_group[geoms].tolist())
+    assert 2 in drawn_groups
+    assert not drawn_groups & {3, 5}, drawn_groups
+    assert (m.geom_group == 3).sum() > 50  # there are collision geoms to leave out

@@ -45,7 +45,7 @@ def test_every_element_is_named(model):
 def test_visual_and_collision_geoms_are_apart(model):
     visual = model.geom_group == 2
     collision = model.geom_group == 3
-    # visual geoms never collide; collision geoms are never drawn for the agent
+    # visual geoms never collide (that collision geoms are never drawn: test_sim.test_the_agent_sees_only_visual_geoms)
     floor_and_walls = np.array([mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g).startswith(("floor", "wall"))
                                 for g in range(model.ngeom)])
     assert not (model.geom_contype[visual & ~floor_and_walls]).any()
