@@ -280,6 +280,12 @@ def make_envs(args: Args, split: str, tasks) -> gym.vector.VectorEnv:
                                      autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP)
 
 
+def make_eval_env(args: Args, split: str, tasks) -> gym.Env:
+    """The evaluation env of a split, in the learner's process: never renamed, whatever
+    ``--name-swap`` says, so each split is evaluated on its own descriptions."""
+    return _env_thunk(split, tasks, args.max_steps, False, name_swap=0.0)
+
+
 def physics_error(info: dict, i: int) -> str:
     """Env ``i``'s physics error in a vector env's batched ``info`` ("" when none)."""
     if "physics_error" not in info or not info["_physics_error"][i]:
@@ -663,7 +669,7 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
             last_eval_step = counters["env_steps"]
             for split in eval_splits(args, stage):
                 if split not in eval_envs:
-                    eval_envs[split] = _env_thunk(split, stage, args.max_steps, False)
+                    eval_envs[split] = make_eval_env(args, split, stage)
                 for averaged in (False, True) if learner.averaged is not None else (False,):
                     res = evaluate(learner, encoder, eval_envs[split], args.eval_episodes, args.eval_epsilon,
                                    seed=10_000_019 + 1000 * counters["stage"], stop=lambda: interrupted,

@@ -290,20 +290,31 @@ def test_resume_keeps_renaming_off_for_a_checkpoint_older_than_it():
 
 def test_renaming_wraps_only_training_envs_of_a_stage_with_pickups():
     """--name-swap wraps the pickup stage's envs in PickupNameSwap; the place/slice stage has no
-    pickup tasks, so its envs, and the episodes they draw, are those of a run without renaming."""
+    pickup tasks, so its envs, and the episodes they draw, are those of a run without renaming;
+    and the evaluation envs are never renamed."""
     from kitchen_mj.envs import PickupNameSwap
+    from kitchen_mj.language import descriptions
 
     train = _load_train_module()
     pickup = train._env_thunk("train", "pickup", 0, False, 0.8)
     place_slice = train._env_thunk("train", "place_slice", 0, False, 0.8)
     plain = train._env_thunk("train", "place_slice", 0, False, 0.0)
+    # the evaluation envs of a renaming run's pickup stage: never renamed
+    args = train.Args(name_swap=1.0, max_steps=0)
+    evals = [train.make_eval_env(args, split, "pickup") for split in ("train", "unseen_desc")]
     try:
         assert isinstance(pickup, PickupNameSwap)
         assert not isinstance(place_slice, PickupNameSwap) and not isinstance(plain, PickupNameSwap)
         texts = [env.reset(seed=5)[0]["instruction"] for env in (place_slice, plain)]
         assert texts[0] == texts[1]
+        for env, split in zip(evals, ("train", "unseen_desc")):
+            assert not isinstance(env, PickupNameSwap)
+            core = env.unwrapped.core
+            for seed in range(5):  # each episode's description is one of its own task's, of that split
+                text = env.reset(seed=seed)[0]["instruction"]
+                assert text in [d.text for d in descriptions(split=split, task=core.task.name)], (split, text)
     finally:
-        for env in (pickup, place_slice, plain):
+        for env in (pickup, place_slice, plain, *evals):
             env.close()
 
 
