@@ -14,8 +14,8 @@ naming the file, and leaves ``<path>`` and ``<path>.prev`` as they were, with no
 
 The replay buffer goes to a separate ``.npz`` (``save_replay``), written the same way. It holds
 the filled part of the buffer only, so it costs about what the buffer holds in memory:
-21,242 B per stored transition, i.e. 2,124 MB per 100k transitions (kitchen_mj's
-MAX_VISIBLE = 29; see ``agent.replay``), and takes ~5 s per GB to write (~6 s to read); the previous
+21,269 B per stored transition, i.e. 2,127 MB per 100k transitions (kitchen_mj's
+MAX_VISIBLE = 29 and the env mask; see ``agent.replay``), and takes ~5 s per GB to write (~6 s to read); the previous
 file is kept as ``replay.npz.prev`` (a hard link), so disk use is up to twice that, and three times
 while a save is being written (the new file beside both). Runs that can
 live without it pass ``--save-replay false``: a resumed run then refills the buffer first.

@@ -24,9 +24,10 @@ truncated episode bootstraps from its last observation). A sampled transition ne
 window stored, so the newest few steps of each stream become sampleable a little later.
 
 Memory (``bytes_per_100k``): a transition costs 21_168 B of rgb + 2K objects (int16) + 4 token
-index + 1 subgoals + 4 action + 4 reward + 3 flags. Measured with kitchen_mj's MAX_VISIBLE
-K = 29: 21_242 B per transition, 2_124_200_000 B (2.12 GB, 1.98 GiB) per 100k transitions,
-99.7 % of it the frames (storing next obs too would double it). Arrays are allocated with
+index + 1 subgoals + 4 action + 4 reward + 3 flags + ceil(A/8) of action mask (A actions; none
+without a mask). Measured with kitchen_mj's MAX_VISIBLE K = 29 and A = 211 (train.py's default,
+the env mask on): 21_269 B per transition, 2_126_900_000 B (2.13 GB, 1.98 GiB) per 100k
+transitions, 99.5 % of it the frames (storing next obs too would double it). Arrays are allocated with
 np.zeros, so pages are only committed as the buffer fills.
 """
 
@@ -248,9 +249,8 @@ class ReplayBuffer:
 
     # --------------------------------------------------------------- accounting
     def bytes_per_slot(self) -> int:
-        arrays = (self.rgb, self.objects, self.token_index, self.subgoals, self.action,
-                  self.reward, self.terminated, self.truncated, self.valid)
-        return int(sum(a.nbytes for a in arrays) // self.capacity)
+        """Bytes of every array with one row per slot (``_SLOT_ARRAYS``, the action masks among them)."""
+        return int(sum(getattr(self, name).nbytes for name in self._SLOT_ARRAYS) // self.capacity)
 
     def bytes_per_100k(self) -> int:
         """Bytes that 100k stored transitions take (frames + per-step data; the token table

@@ -182,6 +182,21 @@ def test_frames_stored_once():
     assert buf.bytes_per_slot() == 21_216
 
 
+
+def test_memory_accounting_counts_every_per_slot_array():
+    """bytes_per_slot is what the buffer allocates per slot, action masks included: train.py's
+    buffer (K = MAX_VISIBLE, the env mask on) costs the module docstring's 21,269 B."""
+    import kitchen_mj
+    from kitchen_mj import language
+
+    buf = ReplayBuffer(1000, 4, max_objects=kitchen_mj.MAX_VISIBLE, max_tokens=language.MAX_TOKENS,
+                       num_actions=kitchen_mj.NUM_ACTIONS)
+    per_slot = [a for a in vars(buf).values() if isinstance(a, np.ndarray) and a.shape[:1] == (buf.capacity,)]
+    assert buf.bytes_per_slot() * buf.capacity == sum(a.nbytes for a in per_slot)
+    assert buf.mask.nbytes == buf.capacity * ((kitchen_mj.NUM_ACTIONS + 7) // 8)
+    assert buf.bytes_per_slot() == 21_269 and buf.bytes_per_100k() == 2_126_900_000
+
+
 def test_token_rows_deduplicated():
     buf = ReplayBuffer(64, 2, max_objects=K, max_tokens=L)
     stream = VectorStream(2, seed=0)
