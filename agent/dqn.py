@@ -178,11 +178,12 @@ class DoubleDQN:
 
     def act(self, obs: Mapping[str, torch.Tensor], epsilon: float, rng: np.random.Generator,
             explore_mask: np.ndarray | None = None, averaged: bool = False) -> np.ndarray:
-        """Epsilon-greedy over valid actions: with probability ``epsilon`` a uniformly random
-        valid action (navigation, or an interaction on a present object), else greedy. The
-        network only runs for the rows that act greedily. ``explore_mask`` (bool (B, A), e.g.
-        the env's ``info["action_mask"]``) narrows the random choice further where it leaves
-        any action. ``averaged``: the greedy choice is the averaged weights' (for evaluation)."""
+        """Epsilon-greedy over valid actions (``valid_actions``: navigation and interactions on
+        present objects, narrowed by the env's ``action_mask`` when ``obs`` carries one): with
+        probability ``epsilon`` a uniformly random valid action, else greedy. The network only
+        runs for the rows that act greedily. ``explore_mask`` (bool (B, A), e.g. the env's
+        ``info["action_mask"]`` for a run whose observations carry none) narrows the random
+        choice further where it leaves any action. ``averaged``: the greedy choice is the averaged weights' (for evaluation)."""
         objects = obs["objects"]
         batch = objects.shape[0]
         explore = rng.random(batch) < epsilon

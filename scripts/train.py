@@ -146,7 +146,7 @@ class Args:
     env_mask: bool = True
     """act (greedy and random) and take the Double-DQN target's argmax only over actions the env's info["action_mask"] allows (stored in the replay, 27 B per transition)"""
     explore_mask: str = "objects"
-    """random actions drawn from: objects (navigation + interactions on the objects in view) | env (the env's info["action_mask"]: what can succeed now)"""
+    """random actions drawn from, with --env-mask false: objects (navigation + interactions on the objects in view) | env (the env's info["action_mask"]: what can succeed now); with --env-mask true (the default) both draw from the env's mask"""
     word_dropout: float = 0.0
     """probability of replacing each word of a sampled instruction with <unk> in updates (trains the <unk> embedding that held-out words map to; 0.2 was the default before --name-swap, which it hurts: see the README)"""
     name_swap: float = 0.8
