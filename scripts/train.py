@@ -535,8 +535,10 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
     rb = ReplayBuffer(args.buffer_size, args.num_envs, max_objects=kitchen_mj.MAX_VISIBLE,
                       max_tokens=language.MAX_TOKENS, n_step=args.n_step, gamma=args.gamma,
                       num_actions=kitchen_mj.NUM_ACTIONS if args.env_mask else 0)
+    # stage_evaluated: the current stage's final evaluation is done (checkpoints from before the
+    # counter read as True, as those runs did)
     counters = {"env_steps": 0, "updates": 0, "episodes": 0, "stage": 0, "stage_steps": 0, "updates_due": 0.0,
-                "physics_errors": 0}
+                "physics_errors": 0, "stage_evaluated": False}
     epsilon = args.start_e
 
     if checkpoint is not None:
@@ -545,7 +547,7 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
             "name": model_cfg.name, "encoder": model_cfg.encoder, "text_encoder": model_cfg.text_encoder,
             "num_objects": model_cfg.num_objects, "vocab_size": model_cfg.vocab_size}, ckpt_path)
         learner.load_state_dict(checkpoint["learner"])
-        counters.update(checkpoint["counters"])
+        counters.update({"stage_evaluated": True, **checkpoint["counters"]})
         epsilon = float(checkpoint["epsilon"])
         restore_rng(checkpoint["rng"], rng)
         if args.save_replay:
@@ -641,32 +643,40 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
         return counters["stage_steps"] >= stage_budget(args, stages[counters["stage"]])
 
     # A stage's counters stay at its budget until the next stage starts, so a finished run can
-    # be resumed with a larger budget.
-    while not interrupted and not (counters["stage"] == len(stages) - 1 and stage_done()):
-        if stage_done():
+    # be resumed with a larger budget. A stage ends with its evaluation: one that a run stopped
+    # before (Ctrl-C at the stage's last step, or a resume with a smaller budget) runs on resume.
+    while not interrupted:
+        if stage_done() and counters["stage_evaluated"]:
+            if counters["stage"] == len(stages) - 1:
+                break
             counters["stage"] += 1
             counters["stage_steps"] = 0
+            counters["stage_evaluated"] = False
             if args.reset_replay_each_stage:
                 rb.clear()
         stage = stages[counters["stage"]]
         budget = stage_budget(args, stage)
         stage_start_e = args.start_e if counters["stage"] == 0 else args.finetune_start_e
-        envs = make_envs(args, "train", stage)
+        training = not stage_done()  # False: only the finished stage's evaluation is left
         eval_envs: dict[str, gym.Env] = {}
-        obs, info = envs.reset(seed=int(rng.integers(2**31 - 1)))
-        if not all(str(text).strip() for text in obs["instruction"]):
-            raise RuntimeError(f"the vector env returned a blank instruction: {obs['instruction']!r}")
-        obs_b = with_mask(encoder(obs), info, args.env_mask)
-        autoreset = np.zeros(args.num_envs, bool)
-        ep_return = np.zeros(args.num_envs)
-        ep_length = np.zeros(args.num_envs, np.int64)
-        can_overlap = args.overlap and hasattr(envs, "step_async")
+        if training:
+            counters["stage_evaluated"] = False
+            envs = make_envs(args, "train", stage)
+            obs, info = envs.reset(seed=int(rng.integers(2**31 - 1)))
+            if not all(str(text).strip() for text in obs["instruction"]):
+                raise RuntimeError(f"the vector env returned a blank instruction: {obs['instruction']!r}")
+            obs_b = with_mask(encoder(obs), info, args.env_mask)
+            autoreset = np.zeros(args.num_envs, bool)
+            ep_return = np.zeros(args.num_envs)
+            ep_length = np.zeros(args.num_envs, np.int64)
+            can_overlap = args.overlap and hasattr(envs, "step_async")
 
-        def run_eval() -> None:
+        def run_eval() -> bool:
+            """Evaluates the stage's splits at this env step, once; whether that evaluation is
+            complete (False when Ctrl-C stopped it)."""
             nonlocal last_eval_step
             if args.eval_episodes <= 0 or last_eval_step == counters["env_steps"]:
-                return
-            last_eval_step = counters["env_steps"]
+                return True
             for split in eval_splits(args, stage):
                 if split not in eval_envs:
                     eval_envs[split] = make_eval_env(args, split, stage)
@@ -675,14 +685,16 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
                                    seed=10_000_019 + 1000 * counters["stage"], stop=lambda: interrupted,
                                    use_mask=args.env_mask, averaged=averaged)
                     if res["episodes"] < args.eval_episodes:
-                        return
+                        return False
                     kind = "eval_averaged" if averaged else "eval"
                     eval_results[f"{stage}/{split}" + ("/averaged" if averaged else "")] = res["success_rate"]
                     logger.scalar(f"{kind}/{split}/success_rate", res["success_rate"], counters["env_steps"])
                     logger.scalar(f"{kind}/{split}/episode_return", res["episode_return"], counters["env_steps"])
             logger.flush()
+            last_eval_step = counters["env_steps"]
+            return True
 
-        while counters["stage_steps"] < budget and not interrupted:
+        while training and counters["stage_steps"] < budget and not interrupted:
             epsilon = linear_schedule(stage_start_e, args.end_e, int(args.exploration_fraction * budget),
                                       counters["stage_steps"])
             with prof.section("act"):
@@ -787,11 +799,12 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
                                f"(every {args.save_every} env steps, and at the end) tries again.", file=sys.stderr)
 
         if not interrupted:  # the stage is finished
-            run_eval()
-            if counters["stage"] < len(stages) - 1:
+            counters["stage_evaluated"] = run_eval()
+            if training and counters["stage"] < len(stages) - 1:
                 rb.cut(obs_b)  # the next stage's envs start fresh streams
                 obs_b = None
-        envs.close()
+        if training:
+            envs.close()
         for env in eval_envs.values():
             env.close()
 

@@ -189,13 +189,28 @@ def test_sigint_saves_before_exit(tmp_path):
     c = _counters(tmp_path / "sig" / "checkpoint.pt")
     assert c["env_steps"] > 0 and c["stage"] == 0
     assert not (tmp_path / "sig" / "replay.npz").exists()
+    # Ctrl-C left the stage unevaluated. Resumed with a budget that ends the stage where it stopped,
+    # the run evaluates the stage at that step and trains no further; resumed so again, it does
+    # nothing more.
+    assert c["stage_evaluated"] is False
+    ended = ["--run-name", "sig", "--runs-dir", str(tmp_path), "--resume", "--pickup-steps", str(c["stage_steps"])]
+    _run(ended)
+    evals = [r for r in _csv(metrics) if r["tag"].startswith("eval")]
+    assert {r["tag"] for r in evals} >= {"eval/train/success_rate", "eval/unseen_desc/success_rate"}
+    assert {int(r["step"]) for r in evals} == {c["env_steps"]}
+    ce = _counters(tmp_path / "sig" / "checkpoint.pt")
+    assert ce["stage_evaluated"] is True
+    assert {k: ce[k] for k in ("env_steps", "updates", "episodes", "stage")} == \
+        {k: c[k] for k in ("env_steps", "updates", "episodes", "stage")}
+    _run(ended)
+    assert [r for r in _csv(metrics) if r["tag"].startswith("eval")] == evals
     # Resumed without its replay, the run refills the buffer before it updates again.
     _run(["--run-name", "sig", "--runs-dir", str(tmp_path), "--resume", "--pickup-steps", str(c["env_steps"] + 80)])
     c2 = _counters(tmp_path / "sig" / "checkpoint.pt")
     assert c2["env_steps"] >= c["env_steps"] + 80 and c2["updates"] > c["updates"]
     # and the checkpoint says that this part began with an empty replay
     machines = torch.load(tmp_path / "sig" / "checkpoint.pt", weights_only=True)["machines"]
-    assert [(m["env_steps"], m["replay"]) for m in machines] == [(0, 0), (c["env_steps"], 0)]
+    assert [(m["env_steps"], m["replay"]) for m in machines] == [(0, 0)] + [(c["env_steps"], 0)] * 3
 
 
 def test_a_save_that_cannot_be_written_warns_keeps_the_last_one_and_fails_at_the_end(tmp_path):
