@@ -365,6 +365,32 @@ def test_bad_gl_backend_names_both_backends():
     assert "MUJOCO_GL=egl" in out.stderr and "MUJOCO_GL=osmesa" in out.stderr and "libosmesa6" in out.stderr
 
 
+def test_gl_off_still_simulates_and_a_blank_value_picks_a_headless_backend():
+    """MUJOCO_GL=disable (a value mujoco accepts) imports and simulates without rendering, and a
+    renderer asked for anyway fails saying why; a blank MUJOCO_GL is as if unset."""
+    code = ("import os, numpy as np\n"
+            "import kitchen_mj\n"
+            "from kitchen_mj.rendering import RenderingUnavailable\n"
+            "from kitchen_mj.sim import KitchenSim\n"
+            "s = KitchenSim(render=False); s.reset(np.random.default_rng(0)); s.step(0)\n"
+            "print('backend', os.environ['MUJOCO_GL'])\n"
+            "try:\n"
+            "    KitchenSim()\n"
+            "    print('rendered')\n"
+            "except RenderingUnavailable as e:\n"
+            "    print('refused:', e)\n")
+    env = {k: v for k, v in os.environ.items() if k != "PYOPENGL_PLATFORM"}
+    off = subprocess.run([sys.executable, "-c", code], env={**env, "MUJOCO_GL": "disable"},
+                         capture_output=True, text=True, timeout=120)
+    assert off.returncode == 0, off.stderr[-2000:]
+    assert "backend disable" in off.stdout and "refused:" in off.stdout
+    assert "turns mujoco's rendering off" in off.stdout
+    blank = subprocess.run([sys.executable, "-c", code], env={**env, "MUJOCO_GL": " "},
+                           capture_output=True, text=True, timeout=120)
+    assert blank.returncode == 0, blank.stderr[-2000:]
+    assert "backend egl" in blank.stdout and "rendered" in blank.stdout
+
+
 def test_osmesa_renders_the_same_frame_as_egl():
     code = ("import kitchen_mj, numpy as np, sys\n"
             "from kitchen_mj.sim import KitchenSim, Pose\n"
