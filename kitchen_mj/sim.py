@@ -136,8 +136,8 @@ class KitchenSim:
         self._tan_half = math.tan(math.radians(m.cam_fovy[self.cam_id]) / 2)
         self._aspect = width / height
         self._cull_k = math.sqrt(1 + self._tan_half ** 2 * max(1.0, self._aspect) ** 2)
-        self.pose = Pose(8, 8, 0, START_PITCH)
         self._reset_state()
+        self._set_pose(Pose(8, 8, 0, START_PITCH))  # the camera where the pose says, before any reset
 
     # ---------------------------------------------------------------- indexing
     def _index_objects(self):

@@ -460,3 +460,18 @@ def test_the_agent_sees_only_visual_geoms(sim):
     assert 2 in drawn_groups
     assert not drawn_groups & {3, 5}, drawn_groups
     assert (m.geom_group == 3).sum() > 50  # there are collision geoms to leave out
+
+
+def test_a_fresh_sim_renders_its_pose_and_caches_nothing_wrong():
+    """Before any reset the camera is at the sim's pose: a frame rendered then is the one that
+    pose shows after a reset, and the frame cache does not keep a different one under its key."""
+    fresh, plain = KitchenSim(), KitchenSim(frame_cache=0)
+    try:
+        first = fresh.frame().rgb.copy()
+        fresh.reset(np.random.default_rng(0), pose=fresh.pose)
+        plain.reset(np.random.default_rng(0), pose=fresh.pose)
+        assert np.array_equal(first, plain.frame().rgb)
+        assert np.array_equal(fresh.frame().rgb, plain.frame().rgb)
+    finally:
+        fresh.close()
+        plain.close()
