@@ -13,6 +13,7 @@ from pathlib import Path
 from kitchen_mj import rendering  # noqa: F401  (chooses the GL backend before mujoco is imported)
 
 import mujoco
+import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 MJCF_DIR = ROOT / "mjcf"
@@ -118,11 +119,13 @@ def object_by_name(name: str) -> ObjectSpec:
         raise ValueError(f"unknown object {name!r}; known: {', '.join(OBJECT_IDS)}") from None
 
 
-def action_index(interaction: str, obj: str | int) -> int:
+def action_index(interaction: str, obj: "str | int | np.integer") -> int:
     """Index of an interaction action: 8 + b * N + (o - 1)."""
     if interaction not in INTERACTIONS:
         raise ValueError(f"unknown interaction {interaction!r}; known: {', '.join(INTERACTIONS)}")
-    oid = obj if isinstance(obj, int) else object_by_name(obj).id
+    if isinstance(obj, (bool, np.bool_)) or not isinstance(obj, (str, int, np.integer)):
+        raise TypeError(f"object must be a name or an integer id 1..{NUM_OBJECTS}, got {obj!r}")
+    oid = object_by_name(obj).id if isinstance(obj, str) else int(obj)  # numpy ids, as in observations
     if not 1 <= oid <= NUM_OBJECTS:
         raise ValueError(f"object id {oid} out of range 1..{NUM_OBJECTS}")
     return NUM_NAV + INTERACTIONS.index(interaction) * NUM_OBJECTS + (oid - 1)

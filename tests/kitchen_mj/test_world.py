@@ -61,6 +61,13 @@ def test_catalog_contract():
     assert world.action_index("pickup", "apple") == 8
     assert world.action_index("turn_off", NUM_OBJECTS) == NUM_ACTIONS - 1
     assert world.describe_action(world.action_index("slice", "bread")) == "slice(bread)"
+    # ids as the observations carry them (numpy integers) index the same action; a bool is no id
+    assert world.action_index("pickup", np.int64(1)) == world.action_index("pickup", np.int16(1)) == 8
+    for bad in (True, np.bool_(True), 1.0, None):
+        with pytest.raises(TypeError, match="name or an integer id"):
+            world.action_index("pickup", bad)
+    with pytest.raises(ValueError, match="out of range"):
+        world.action_index("pickup", np.int64(0))
     with pytest.raises(ValueError, match="known"):
         world.object_by_name("avocado")
 
