@@ -66,17 +66,23 @@ class KitchenCore:
         self.actions: list[int] = []
 
     def reset(self, rng: np.random.Generator, task: str | None = None, instruction: str | None = None) -> dict:
-        self._start = {"rng_state": rng.bit_generator.state, "task": task, "instruction": instruction}
-        self.actions = []
+        """A new episode of ``task`` (any task type; default: one of this core's, drawn from rng),
+        described by ``instruction`` (default: one of the task's descriptions in this core's
+        split, drawn from rng, or, for a task with none there such as an unseen task asked of a
+        train core, one of its ``home_split``'s). Bad arguments raise before anything changes."""
+        start = {"rng_state": rng.bit_generator.state, "task": task, "instruction": instruction}
+        if instruction is not None and not isinstance(instruction, str):
+            raise TypeError(f"instruction must be a str; got {type(instruction).__name__}")
         if task is not None:
             t = tasks_mod.get_task(task)
         else:
             t = self.choices[rng.integers(len(self.choices))]
         if instruction is None:
-            ds = self.descriptions.get(t.name) or language.descriptions(task=t.name)
+            ds = self.descriptions.get(t.name) or language.descriptions(split=self.split, task=t.name) \
+                or language.descriptions(split=t.home_split, task=t.name)
             instruction = ds[rng.integers(len(ds))].text
-        elif not isinstance(instruction, str):
-            raise TypeError(f"instruction must be a str; got {type(instruction).__name__}")
+        self._start = start
+        self.actions = []
         self.task = t
         self.instruction = language.sanitize(instruction, MAX_INSTRUCTION_CHARS)
         self.sim.reset(rng)

@@ -131,7 +131,7 @@ def run_episodes(task: str, episodes: int, seed: int, policy: str = "expert", ma
                  core: KitchenCore | None = None) -> dict:
     """Success rate, mean steps and mean return of `policy` ('expert' or 'random') on a task type."""
     t = tasks_mod.get_task(task)
-    split = "train" if t.tag in ("pickup", "seen") else t.tag
+    split = t.home_split
     core = core or KitchenCore(split=split, task=task, max_steps=max_steps)
     rng = np.random.default_rng(seed)
     expert = Expert(core) if policy == "expert" else None
@@ -172,7 +172,7 @@ def main(argv=None):
     t0 = time.time()
     all_s, cores = [], {}
     for t in rows:
-        split = "train" if t.tag in ("pickup", "seen") else t.tag
+        split = t.home_split
         core = cores.setdefault(split, KitchenCore(split=split, max_steps=args.max_steps))
         e = run_episodes(t.name, args.episodes, args.seed, "expert", core=core)
         r = {"success": float("nan")} if args.no_random else run_episodes(

@@ -34,6 +34,12 @@ class TaskType:
     def num_subgoals(self) -> int:
         return len(self.subgoals)
 
+    @property
+    def home_split(self) -> str:
+        """The split whose descriptions of this task an agent trains on or is tested with:
+        ``train`` for pickup and seen tasks, else the unseen task's own split."""
+        return "train" if self.tag in ("pickup", "seen") else self.tag
+
     def progress(self, sim) -> int:
         """How many subgoals the physical state satisfies now, in order (not the action history)."""
         x = object_by_name(self.obj).id

@@ -86,7 +86,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
 
     task = tasks_mod.get_task(args.task)
-    split = "train" if task.tag in ("pickup", "seen") else task.tag
+    split = task.home_split
     core = KitchenCore(split=split, task=task.name, max_steps=args.max_steps)
     rng = np.random.default_rng(args.seed)
     reset_policy, act, label = make_policy(args.policy, core, rng, args.checkpoint, args.weights)

@@ -274,6 +274,23 @@ def test_train_split_never_shows_held_out_text_or_types(tasks, tags):
         e.close()
 
 
+def test_a_task_asked_for_is_described_from_the_env_split_first():
+    """reset(options={"task": ...}) of a task the env does not sample: a train env describes a
+    seen task with training text only (never its held-out description), and an unseen task,
+    which has no training text, with its own split's."""
+    e = gymnasium.make(ENV_ID, split="train", tasks="pickup")
+    try:
+        for task, split in (("place apple in pot", "train"), ("place knife in pot", "task_obj"),
+                            ("slice potato with knife", "obj_obj")):
+            assert tasks_mod.get_task(task).home_split == split
+            allowed = {d.text for d in language.descriptions(split=split, task=task)}
+            got = {e.reset(seed=seed, options={"task": task})[0]["instruction"] for seed in range(40)}
+            assert got <= allowed and len(got) >= 2, (task, got)
+            assert not got & HELD_OUT if split == "train" else got <= HELD_OUT
+    finally:
+        e.close()
+
+
 @pytest.mark.parametrize("split", ["unseen_desc", "obj_obj", "task_obj"])
 def test_unseen_splits_give_only_their_own(split):
     e = gymnasium.make(ENV_ID, split=split)
@@ -358,6 +375,24 @@ def test_reset_unknown_option(env):
         env.reset(options={"task": "juggle apple"})
     with pytest.raises((TypeError, ValueError)):
         env.reset(options={"task": "pickup apple", "instruction": 5})
+
+
+
+def test_a_refused_reset_leaves_the_running_episode_as_it_was(env):
+    """A reset with bad arguments raises before it changes anything: the episode under way steps
+    on, and its record still replays it."""
+    obs, info = env.reset(seed=9)
+    core = env.unwrapped.core
+    for _ in range(3):
+        obs, *_, info = env.step(int(np.flatnonzero(info["action_mask"])[0]))
+    before = core.episode_record()
+    for options in ({"task": "juggle apple"}, {"task": "pickup apple", "instruction": 5}):
+        with pytest.raises((TypeError, ValueError)):
+            env.reset(options=options)
+    assert core.episode_record() == before
+    obs, *_ = env.step(0)
+    _, steps = KitchenCore.replay(core.episode_record())
+    assert len(steps) == 4 and np.array_equal(steps[-1][0]["rgb"], obs["rgb"])
 
 
 HOSTILE = {"empty": "", "long": "x" * 10_000, "unicode": "ünïcödé 🍎", "newlines": "pick\nup\r\nthe\tapple\n",
