@@ -44,7 +44,9 @@ def make_vector_env(num_envs: int, context: str = "spawn", **kwargs) -> gym.vect
     instruction would stay blank). `kwargs` go to gymnasium.make."""
     import functools
 
-    fn = functools.partial(gym.make, "kitchen_mj/Kitchen-v0", **kwargs)
+    # "module:id": a spawned worker imports kitchen_mj (which registers the id) whatever the
+    # parent's __main__ imported: a notebook, python -c, a script that imports kitchen_mj late
+    fn = functools.partial(gym.make, "kitchen_mj:kitchen_mj/Kitchen-v0", **kwargs)
     return gym.vector.AsyncVectorEnv([fn] * num_envs, context=context, shared_memory=False,
                                      autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP)
 

@@ -106,3 +106,19 @@ def test_gymnasium_shared_memory_still_drops_text_observations(tmp_path):
 def test_parent_egl_context_does_not_hang_spawned_workers(tmp_path):
     rc, out = run_script(tmp_path, 0, 1)
     assert rc == 0 and "parent renderer ready" in out and "OK" in out, out
+
+
+def test_make_vector_env_works_from_python_c():
+    """The spawned workers register the env id themselves: make_vector_env works where the
+    parent's __main__ is no file that imports kitchen_mj (python -c here; a notebook alike)."""
+    code = ("import kitchen_mj\n"
+            "envs = kitchen_mj.make_vector_env(2, max_steps=5)\n"
+            "obs, info = envs.reset(seed=0)\n"
+            "obs, *_ = envs.step([0, 1])\n"
+            "print('instructions', all(str(t).strip() for t in obs['instruction']), obs['rgb'].shape)\n"
+            "envs.close()\n")
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    out = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True, timeout=180,
+                         env={k: v for k, v in os.environ.items() if k != "PYOPENGL_PLATFORM"})
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "instructions True (2, 84, 84, 3)" in out.stdout, out.stdout
