@@ -137,8 +137,9 @@ def load_checkpoint(path: str | os.PathLike, expect: Mapping[str, Any] | None = 
         raise CheckpointError(f"checkpoint {path}: no such file")
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
-    except (pickle.UnpicklingError, EOFError, RuntimeError, zipfile.BadZipFile, ValueError, OSError) as e:
-        raise CheckpointError(f"checkpoint {path} is corrupt or truncated: {type(e).__name__}: {e}") from e
+    except Exception as e:  # torch's unpickler raises many types on a file that is not one (KeyError, IndexError, ...)
+        raise CheckpointError(f"checkpoint {path} is corrupt, truncated or not a checkpoint: "
+                              f"{type(e).__name__}: {e}") from e
     if not isinstance(data, dict):
         raise CheckpointError(f"checkpoint {path} holds a {type(data).__name__}, not a checkpoint dict")
     missing = [k for k in ("format_version", "learner", "counters", "model_config", "rng", "config") if k not in data]

@@ -128,9 +128,13 @@ PICKUP_NAMES = {  # the words that name each pickup task's object in the descrip
 
 def read_checkpoint(path: str) -> int:
     """Print a trained attention agent's first-subgoal reading of every pickup description."""
+    from agent.checkpoint import CheckpointError
     from agent.policy import GreedyPolicy
 
-    policy = GreedyPolicy.from_checkpoint(path)
+    try:
+        policy = GreedyPolicy.from_checkpoint(path)
+    except (CheckpointError, ValueError) as e:
+        raise SystemExit(f"probe_language.py: --checkpoint: {e}") from None
     model, cfg = policy.model, policy.config
     if cfg.name not in ("ours", "no_cross_modal"):
         raise SystemExit(f"--checkpoint: {path} holds model {cfg.name!r}; this needs an additive attention "

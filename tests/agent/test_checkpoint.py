@@ -108,7 +108,7 @@ def good_checkpoint(tmp_path):
     return path, learner.cfg
 
 
-@pytest.mark.parametrize("damage", ["truncated", "garbage", "empty", "not_a_dict", "no_keys"])
+@pytest.mark.parametrize("damage", ["truncated", "garbage", "empty", "text", "one_byte", "not_a_dict", "no_keys"])
 def test_corrupt_checkpoint_refused(good_checkpoint, damage):
     path, cfg = good_checkpoint
     data = path.read_bytes()
@@ -118,6 +118,10 @@ def test_corrupt_checkpoint_refused(good_checkpoint, damage):
         path.write_bytes(b"\x00not a checkpoint\xff" * 100)
     elif damage == "empty":
         path.write_bytes(b"")
+    elif damage == "text":  # torch's unpickler: KeyError
+        path.write_text("hello")
+    elif damage == "one_byte":  # IndexError
+        path.write_bytes(b"x")
     elif damage == "not_a_dict":
         torch.save([1, 2, 3], path)
     else:

@@ -113,6 +113,15 @@ def test_probe_language_fits_the_training_descriptions_and_scores_held_out_ones(
         assert res.returncode == 2 and says in res.stderr, res.stderr
 
 
+def test_probe_language_refuses_a_file_that_is_no_checkpoint(tmp_path):
+    (tmp_path / "notes.pt").write_text("hello")
+    for path, says in ((tmp_path / "notes.pt", "not a checkpoint"), (tmp_path / "none.pt", "no such file")):
+        res = subprocess.run([sys.executable, "scripts/probe_language.py", "--checkpoint", str(path)], cwd=ROOT,
+                             capture_output=True, text=True, timeout=60)
+        assert res.returncode == 1 and says in res.stderr and str(path) in res.stderr, res.stderr[-2000:]
+        assert "Traceback" not in res.stderr
+
+
 def test_probe_language_reads_a_checkpoint(tmp_path):
     """--checkpoint prints a trained agent's reading of all 50 pickup descriptions; a text pathway
     fitted to the training descriptions ranks each one's object first."""
