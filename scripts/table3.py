@@ -232,10 +232,25 @@ def main(argv=None) -> int:
     for name in ("pickup_steps", "place_slice_steps", "episodes", "eval_max_steps"):
         if getattr(args, name) < 1:
             ap.error(f"--{name.replace('_', '-')} must be at least 1, got {getattr(args, name)}")
-    for extra in args.train_arg:
-        if extra.split("=")[0] in ("--model", "--run-name", "--runs-dir", "--curriculum", "--pickup-steps",
-                                   "--place-slice-steps", "--seed", "--resume"):
+    if args.eval_seed < 0:
+        ap.error(f"--eval-seed must be a non-negative integer, got {args.eval_seed}")
+    if not args.prefix or "/" in args.prefix or args.prefix in (".", ".."):
+        ap.error(f"--prefix must be a plain name (runs are <runs-dir>/<prefix>_<model>), got {args.prefix!r}")
+    options = set(train_defaults())
+    for i, extra in enumerate(args.train_arg):
+        if not extra.startswith("--"):  # the value of the option before it (--train-arg=--seed --train-arg=3)
+            if i > 0 and args.train_arg[i - 1].startswith("--") and "=" not in args.train_arg[i - 1]:
+                continue
+            ap.error(f"--train-arg {extra!r}: not a train.py option; give each as --train-arg=--name=value")
+        name = extra[2:].split("=")[0]
+        if name.replace("-", "_") not in options:
+            ap.error(f"--train-arg {extra!r}: train.py has no option --{name} (see python scripts/train.py --help)")
+        if name in ("model", "run-name", "runs-dir", "curriculum", "pickup-steps", "place-slice-steps", "seed",
+                    "resume"):
             ap.error(f"--train-arg {extra!r}: table3.py sets that option itself")
+    for flag, folder in (("--runs-dir", args.runs_dir), ("--results", args.results)):
+        if folder is not None and Path(folder).exists() and not Path(folder).is_dir():
+            ap.error(f"{flag} {folder} is a file, not a folder")
 
     from agent.policy import parse_weights
 
@@ -250,11 +265,14 @@ def main(argv=None) -> int:
         for model in models:
             print(" ".join(train_command(args, model)))
         return 0
-    Path(args.runs_dir).mkdir(parents=True, exist_ok=True)
     eval_stamp = {"episodes": args.episodes, "seed": args.eval_seed, "max_steps": args.eval_max_steps}
     results_dir = Path(args.results) if args.results else None
-    if results_dir is not None:
-        results_dir.mkdir(parents=True, exist_ok=True)
+    for flag, folder in (("--runs-dir", Path(args.runs_dir)), ("--results", results_dir)):
+        try:
+            if folder is not None:
+                folder.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            ap.error(f"{flag} {folder}: cannot make the folder: {e.strerror or e}")
     rows = []
     defaults = train_defaults()
     for model in models:

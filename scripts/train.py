@@ -196,7 +196,8 @@ def _str2bool(text: str) -> bool:
 
 def build_parser() -> argparse.ArgumentParser:
     """An argparse parser with one flag per Args field (defaults suppressed, to tell given flags)."""
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+    # allow_abbrev=False: a shortened flag (--mod) is refused, not read as the one it begins
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], allow_abbrev=False,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     docs = _field_docs(Args)
     defaults = Args()

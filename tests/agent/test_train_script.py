@@ -342,6 +342,7 @@ def test_renaming_wraps_only_training_envs_of_a_stage_with_pickups():
     (["--text-encoder", "lstm"], "--text-encoder must be one of gru, bigru, got 'lstm'"),
     (["--average-horizon", "3"], "--average-horizon must be 0 (no average) or at least 4 updates, got 3"),
     (["--name-swap", "1.5"], "--name-swap must be a probability in [0, 1], got 1.5"),
+    (["--mod", "rnn"], "unrecognized arguments: --mod rnn"),  # no abbreviations: not read as --model
 ])
 def test_bad_arguments_exit_with_a_message(bad, message):
     """Each bad argument is refused with its own message (what was wrong and what is accepted),

@@ -127,6 +127,20 @@ def test_table3_refuses_bad_arguments(tmp_path):
     unkept = table3("--pickup-steps", "5", "--place-slice-steps", "5", "--weights", "averaged",
                     "--train-arg=--average-horizon=0", runs=tmp_path)
     assert unkept.returncode == 2 and "add --train-arg=--average-horizon=N" in unkept.stderr
+    # mistakes that would only have shown after training, or trained something else
+    steps = ("--pickup-steps", "5", "--place-slice-steps", "5", "--dry-run")
+    (tmp_path / "afile").write_text("")
+    for extra, says in ((["--train-arg=--mod=rnn"], "train.py has no option --mod"),  # not read as --model
+                        (["--train-arg=--seed", "--train-arg=3"], "sets that option itself"),
+                        (["--train-arg=small"], "not a train.py option"),
+                        (["--prefix", "a/b"], "--prefix must be a plain name"),
+                        (["--eval-seed", "-1"], "--eval-seed must be a non-negative integer"),
+                        (["--results", str(tmp_path / "afile")], "is a file, not a folder")):
+        res = table3(*steps, *extra, runs=tmp_path)
+        assert res.returncode == 2 and says in res.stderr, (extra, res.stderr[-1500:])
+    (tmp_path / "afile").unlink()
+    split = table3(*steps, "--train-arg=--encoder", "--train-arg=small", runs=tmp_path)  # a value on its own
+    assert split.returncode == 0 and "--encoder small" in split.stdout, split.stderr[-1500:]
     dry = table3("--pickup-steps", "5", "--place-slice-steps", "5", "--dry-run", runs=tmp_path)
     assert dry.returncode == 0 and dry.stdout.count("scripts/train.py") == 5 and not list(tmp_path.iterdir())
 
