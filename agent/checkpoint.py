@@ -97,6 +97,27 @@ def atomic_write(path: str | os.PathLike, write: Callable[[Any], None], keep_pre
     return path
 
 
+def check_writable(path: str | os.PathLike) -> Path:
+    """Make sure ``atomic_write(path, ...)`` can write ``path`` later (before a long run whose
+    result goes there): not a folder, and its folder can be made and holds a new file. Raises
+    ``CheckpointWriteError`` naming the file and why; creates the missing folders and nothing else."""
+    path = Path(path)
+    if path.is_dir():
+        raise CheckpointWriteError(f"cannot write {path}: it is a folder")
+    probe = path.with_name(path.name + ".tmp")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(probe, "xb"):
+            pass
+    except FileExistsError:  # a temporary file left behind: atomic_write replaces it
+        pass
+    except OSError as err:
+        raise CheckpointWriteError(f"cannot write {path}: {err.strerror or err}") from err
+    else:
+        probe.unlink(missing_ok=True)
+    return path
+
+
 # -------------------------------------------------------------------------- rng
 def capture_rng(np_rng: np.random.Generator | None = None) -> dict[str, Any]:
     """Every RNG state the run uses: python ``random``, a numpy Generator, torch (CPU and CUDA)."""

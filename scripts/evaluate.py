@@ -142,13 +142,23 @@ def main(argv=None):
     args = ap.parse_args(argv)
     if not 0.0 <= args.epsilon <= 1.0:
         ap.error(f"--epsilon must be in [0, 1]; got {args.epsilon}")
+    for flag, value, least in (("--episodes", args.episodes, 1), ("--max-steps", args.max_steps, 1),
+                               ("--seed", args.seed, 0)):
+        if value < least:
+            ap.error(f"{flag} must be an integer >= {least}; got {value}")
     tags = {t.strip() for t in args.tags.split(",") if t.strip()}
     known = {tag for _, _, tag in COLUMNS}
     if not tags or tags - known:
         ap.error(f"--tags takes tags from {', '.join(sorted(known))}; got {args.tags!r}")
     columns = [c for c in COLUMNS if c[2] in tags]
-    from agent.checkpoint import CheckpointError
+    from agent.checkpoint import CheckpointError, atomic_write, check_writable
     from agent.policy import checkpoint_weights, parse_weights
+
+    if args.json:  # before the evaluation, not after it
+        try:
+            check_writable(args.json)
+        except CheckpointError as e:
+            ap.error(f"--json: {e}")
 
     try:
         weights = parse_weights(args.weights)
@@ -197,7 +207,8 @@ def main(argv=None):
                 cells.append(" / ".join(f"{counts[o] / total:.2f}" for o in OUTCOMES))
             print(f"| {label} | " + " | ".join(cells) + " |")
     if args.json:
-        Path(args.json).write_text(json.dumps(results, indent=1))
+        text = json.dumps(results, indent=1).encode()
+        atomic_write(args.json, lambda f: f.write(text), keep_prev=False)
 
 
 if __name__ == "__main__":

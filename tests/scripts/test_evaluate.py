@@ -90,6 +90,21 @@ def test_evaluate_failures_table_and_json_outcomes(tmp_path):
                          cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert bad.returncode != 0 and "--epsilon must be in [0, 1]; got 2.0" in bad.stderr
     assert np.isfinite([r["success"] for c in data.values() for r in c.values()]).all()
+    assert not list(tmp_path.glob("*.tmp"))  # the JSON went through a temporary file
+
+
+def test_evaluate_refuses_bad_counts_and_an_unwritable_json_before_evaluating(tmp_path):
+    (tmp_path / "kept.json").write_text("{}")
+    for extra, says in ((["--episodes", "0"], "--episodes must be an integer >= 1; got 0"),
+                        (["--max-steps", "0"], "--max-steps must be an integer >= 1; got 0"),
+                        (["--seed", "-1"], "--seed must be an integer >= 0; got -1"),
+                        (["--json", str(tmp_path)], "it is a folder"),
+                        (["--json", "/proc/kitchen_mj/x.json"], "cannot write /proc/kitchen_mj/x.json")):
+        res = subprocess.run([sys.executable, "scripts/evaluate.py", "--policy", "random", "--tags", "pickup",
+                              *extra], cwd=ROOT, capture_output=True, text=True, timeout=120)
+        assert res.returncode == 2 and says in res.stderr, (extra, res.stderr[-1500:])
+        assert "pickup /" not in res.stderr  # refused before any column was evaluated
+    assert (tmp_path / "kept.json").read_text() == "{}" and sorted(p.name for p in tmp_path.iterdir()) == ["kept.json"]
 
 
 def _checkpoint(tmp_path, average_horizon: int) -> tuple[Path, "DoubleDQN"]:
