@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
+import tempfile
 import textwrap
 from pathlib import Path
 
@@ -28,6 +30,8 @@ from kitchen_mj.expert import Expert  # noqa: E402
 from kitchen_mj.video import VideoCamera  # noqa: E402
 
 PANEL = 360  # px: height of both views
+CAMERAS = ("over_shoulder", "overview", "egocentric")  # the cameras of the kitchen model (mjcf/)
+POLICIES = ("expert", "random", "checkpoint")
 
 
 def compose(ego: np.ndarray, video: np.ndarray, lines: list[tuple[str, tuple]]) -> np.ndarray:
@@ -68,62 +72,143 @@ def make_policy(kind: str, core: KitchenCore, rng: np.random.Generator, checkpoi
     raise SystemExit(f"unknown --policy {kind!r}; choose expert, random or checkpoint")
 
 
+def at_least(low: int):
+    """An argparse type: an integer >= ``low``."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {low}; got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {low}; got {value}")
+        return value
+    parse.__name__ = f"integer >= {low}"
+    return parse
+
+
+def prepare_out(out: Path) -> tuple[Path, list[Path]]:
+    """Check that ``out`` can be written, before anything is simulated: make its folder (the
+    folders made are returned, to be removed again if the run fails) and the temporary file the
+    video is written to, in the same folder, renamed onto ``out`` only once complete."""
+    made: list[Path] = []
+    try:
+        if out.is_dir():
+            raise SystemExit(f"export_video.py: --out {out} is a folder; give the path of the .mp4 to write")
+        if out.suffix.lower() != ".mp4":
+            raise SystemExit(f"export_video.py: --out {str(out)!r} must be an .mp4 file "
+                             "(the video is H.264 in MP4)")
+        folder = out.parent
+        while not folder.exists():
+            made.append(folder)
+            folder = folder.parent
+        if not folder.is_dir():
+            raise SystemExit(f"export_video.py: cannot make the folder for --out {out}: {folder} is not a folder")
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        remove_folders(made)
+        raise SystemExit(f"export_video.py: cannot make the folder {out.parent} for --out {out}: "
+                         f"{e.strerror or e}") from None
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f"{out.stem}.", suffix=".part.mp4", dir=out.parent)
+    except OSError as e:
+        remove_folders(made)
+        raise SystemExit(f"export_video.py: cannot write into the folder {out.parent} for --out {out}: "
+                         f"{e.strerror or e}") from None
+    umask = os.umask(0)
+    os.umask(umask)
+    os.fchmod(fd, 0o666 & ~umask)  # the permissions a plainly created file gets (mkstemp's are 0600)
+    os.close(fd)
+    return Path(tmp), made
+
+
+def remove_folders(made: list[Path]) -> None:
+    """Remove the folders prepare_out made (deepest first), where they are still empty."""
+    for folder in made:
+        try:
+            folder.rmdir()
+        except OSError:
+            pass
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--task", default="slice bread with knife", help="a task type name")
-    ap.add_argument("--policy", default="expert", help="expert | random | checkpoint")
+    ap.add_argument("--policy", default="expert", choices=POLICIES, help="expert | random | checkpoint")
     ap.add_argument("--checkpoint", default=None, help="agent checkpoint for --policy checkpoint")
     ap.add_argument("--weights", default="auto", choices=("auto", "online", "averaged"),
                     help="the checkpoint's weights that act: online, averaged (train.py's --average-horizon), "
                          "or auto (averaged where the checkpoint has them, else online)")
-    ap.add_argument("--episodes", type=int, default=1)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--max-steps", type=int, default=100)
+    ap.add_argument("--episodes", type=at_least(1), default=1)
+    ap.add_argument("--seed", type=at_least(0), default=0)
+    ap.add_argument("--max-steps", type=at_least(1), default=100)
     ap.add_argument("--instruction", default=None, help="your own description of the task")
-    ap.add_argument("--camera", default="over_shoulder", help="over_shoulder | overview")
-    ap.add_argument("--fps", type=int, default=4)
+    ap.add_argument("--camera", default="over_shoulder", choices=CAMERAS, help=" | ".join(CAMERAS))
+    ap.add_argument("--fps", type=at_least(1), default=4, help="frames per second (each action is one frame)")
     ap.add_argument("--out", default=None, help="MP4 path (default videos/<task>_<policy>.mp4)")
     args = ap.parse_args(argv)
 
-    task = tasks_mod.get_task(args.task)
+    try:
+        task = tasks_mod.get_task(args.task)
+    except ValueError as e:
+        raise SystemExit(f"export_video.py: --task: {e}") from None
+    if args.policy == "checkpoint" and not args.checkpoint:
+        raise SystemExit("export_video.py: --policy checkpoint needs --checkpoint PATH")
+    out = Path(args.out or f"videos/{task.name.replace(' ', '_')}_{args.policy}.mp4")
+    tmp, made = prepare_out(out)
+    try:
+        summary, label = record(args, task, tmp)
+        os.replace(tmp, out)
+    except BaseException as e:
+        tmp.unlink(missing_ok=True)
+        remove_folders(made)
+        if isinstance(e, KeyboardInterrupt):
+            print(f"export_video.py: interrupted; wrote nothing ({out} is as it was)", file=sys.stderr)
+            raise SystemExit(130) from None
+        raise
+    wins = sum(s for s, _, _ in summary)
+    print(f"wrote {out}: {args.episodes} episode(s) of {task.name!r} by {label}, "
+          f"success {wins}/{args.episodes}, steps {[n for _, n, _ in summary]}")
+
+
+def record(args, task, path: Path) -> tuple[list[tuple[bool, int, float]], str]:
+    """Simulate the episodes and write their video to ``path``; (per episode (success, steps,
+    return), the policy's label)."""
     split = task.home_split
     core = KitchenCore(split=split, task=task.name, max_steps=args.max_steps)
     rng = np.random.default_rng(args.seed)
     reset_policy, act, label = make_policy(args.policy, core, rng, args.checkpoint, args.weights)
     camera = VideoCamera(core.sim, PANEL, 480)
-    out = Path(args.out or f"videos/{task.name.replace(' ', '_')}_{args.policy}.mp4")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    writer = imageio.get_writer(out, fps=args.fps, codec="libx264", quality=8, macro_block_size=16)
+    writer = imageio.get_writer(path, fps=args.fps, codec="libx264", quality=8, macro_block_size=16)
     summary = []
-    for ep in range(args.episodes):
-        obs = core.reset(rng, instruction=args.instruction)
-        info = core.info()
-        reset_policy()
-        head = textwrap.wrap(f'"{core.instruction}"', 95)[:2]
-        total, last = 0.0, ("start", (60, 60, 60))
-        while True:
-            lines = [(h, (20, 20, 20)) for h in head]
-            lines.append((f"episode {ep + 1}  step {core.steps}  subgoals {int(obs['subgoals_done'])}/"
-                          f"{task.num_subgoals}  return {total:+.2f}", (60, 60, 60)))
-            lines.append(last)
-            writer.append_data(compose(obs["rgb"], camera.render(args.camera), lines))
-            if core.done:
-                break
-            a = act(obs, info)
-            obs, reward, term, trunc, info = core.step(a)
-            total += reward
-            ok = "ok" if info["action_ok"] else f"failed: {info['reason']}"
-            last = (f"{info['action']} -> {ok}" + ("   SUCCESS" if info["success"] else ""),
-                    (0, 130, 0) if info["action_ok"] else (200, 0, 0))
-        for _ in range(args.fps):  # hold the last frame for a second
-            writer.append_data(compose(obs["rgb"], camera.render(args.camera), lines[:-1] + [last]))
-        summary.append((info.get("success", False), core.steps, total))
-    writer.close()
-    camera.close()
-    core.close()
-    wins = sum(s for s, _, _ in summary)
-    print(f"wrote {out}: {args.episodes} episode(s) of {task.name!r} by {label}, "
-          f"success {wins}/{args.episodes}, steps {[n for _, n, _ in summary]}")
+    try:
+        for ep in range(args.episodes):
+            obs = core.reset(rng, instruction=args.instruction)
+            info = core.info()
+            reset_policy()
+            head = textwrap.wrap(f'"{core.instruction}"', 95)[:2]
+            total, last = 0.0, ("start", (60, 60, 60))
+            while True:
+                lines = [(h, (20, 20, 20)) for h in head]
+                lines.append((f"episode {ep + 1}  step {core.steps}  subgoals {int(obs['subgoals_done'])}/"
+                              f"{task.num_subgoals}  return {total:+.2f}", (60, 60, 60)))
+                lines.append(last)
+                writer.append_data(compose(obs["rgb"], camera.render(args.camera), lines))
+                if core.done:
+                    break
+                a = act(obs, info)
+                obs, reward, term, trunc, info = core.step(a)
+                total += reward
+                ok = "ok" if info["action_ok"] else f"failed: {info['reason']}"
+                last = (f"{info['action']} -> {ok}" + ("   SUCCESS" if info["success"] else ""),
+                        (0, 130, 0) if info["action_ok"] else (200, 0, 0))
+            for _ in range(args.fps):  # hold the last frame for a second
+                writer.append_data(compose(obs["rgb"], camera.render(args.camera), lines[:-1] + [last]))
+            summary.append((info.get("success", False), core.steps, total))
+    finally:
+        writer.close()
+        camera.close()
+        core.close()
+    return summary, label
 
 
 if __name__ == "__main__":

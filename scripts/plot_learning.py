@@ -13,6 +13,11 @@ from __future__ import annotations
 
 import argparse
 import csv
+import io
+import math
+import os
+import sys
+import tempfile
 from collections import defaultdict
 from pathlib import Path
 
@@ -20,27 +25,119 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 
 MARKERS = ("o", "s", "^", "D", "v")
 LINESTYLES = ("--", ":", "-.", (0, (5, 1)), (0, (1, 1)))
 
 
+COLUMNS = ("step", "tag", "value", "wall_time")
+
+
 def read_series(path: str | Path) -> tuple[dict[str, list[tuple[int, float, float]]], float]:
-    """tag -> [(step, value, wall_time)], and the first wall time of the file."""
+    """tag -> [(step, value, wall_time)], and the first wall time of the file.
+
+    A malformed last line is the partial row of a run killed while writing it (train.py's Logger):
+    it is skipped, with a note on stderr. A malformed line elsewhere is an error naming it."""
+    if Path(path).is_dir():
+        raise SystemExit(f"{path}: is a folder, not a train.py metrics.csv")
+    try:
+        with open(path, newline="", encoding="utf-8") as f:
+            text = f.read()
+    except UnicodeDecodeError:
+        raise SystemExit(f"{path}: not a text file, so not a train.py metrics.csv") from None
+    except OSError as e:
+        raise SystemExit(f"{path}: cannot read it: {e.strerror or e}") from None
+    reader = csv.reader(io.StringIO(text, newline=""))
+    lines: list[tuple[int, list[str] | None, str]] = []  # (line number, fields, why not CSV)
+    while True:
+        try:
+            fields = next(reader)
+        except StopIteration:
+            break
+        except csv.Error as e:
+            lines.append((reader.line_num, None, str(e)))
+            continue
+        if fields:  # blank lines carry nothing
+            lines.append((reader.line_num, fields, ""))
+    header = lines[0][1] if lines and lines[0][1] is not None else []
+    missing = set(COLUMNS) - set(header)
+    if missing:
+        raise SystemExit(f"{path}: not a train.py metrics.csv (missing columns {sorted(missing)})")
+    index = {name: header.index(name) for name in COLUMNS}
     series: dict[str, list[tuple[int, float, float]]] = defaultdict(list)
     first = None
-    with open(path, newline="") as f:
-        reader = csv.DictReader(f)
-        missing = {"step", "tag", "value", "wall_time"} - set(reader.fieldnames or ())
-        if missing:
-            raise SystemExit(f"{path}: not a train.py metrics.csv (missing columns {sorted(missing)})")
-        for row in reader:
-            t = float(row["wall_time"])
-            first = t if first is None else min(first, t)
-            series[row["tag"]].append((int(row["step"]), float(row["value"]), t))
+    for k, (n, fields, why) in enumerate(lines[1:], start=1):
+        try:
+            step, tag, value, t = parse_row(fields, why, header, index)
+        except ValueError as e:
+            if k == len(lines) - 1:
+                print(f"plot_learning.py: {path}: skipped its partial last line {n} ({e})", file=sys.stderr)
+                break
+            raise SystemExit(f"{path}: line {n}: {e}") from None
+        first = t if first is None else min(first, t)
+        series[tag].append((step, value, t))
     if first is None:
         raise SystemExit(f"{path}: no rows")
     return series, first
+
+
+def parse_row(fields: list[str] | None, why: str, header: list[str], index: dict[str, int]):
+    """(step, tag, value, wall_time) of one row; ValueError says what is wrong with it."""
+    if fields is None:
+        raise ValueError(f"not CSV: {why}")
+    if len(fields) != len(header):
+        raise ValueError(f"{len(fields)} fields where the header has {len(header)} ({','.join(header)})")
+    step, tag, value, t = (fields[index[name]] for name in COLUMNS)
+    try:
+        step_num = int(step)
+    except ValueError:
+        try:
+            as_float = float(step)
+        except ValueError:
+            as_float = math.nan
+        if not (math.isfinite(as_float) and as_float.is_integer()):
+            raise ValueError(f"step {step!r} is not a whole number") from None
+        step_num = int(as_float)  # e.g. 3e5
+    numbers = []
+    for name, text in (("value", value), ("wall_time", t)):
+        try:
+            numbers.append(float(text))
+        except ValueError:
+            raise ValueError(f"{name} {text!r} is not a number") from None
+    if not tag:
+        raise ValueError("empty tag")
+    return step_num, tag, numbers[0], numbers[1]
+
+
+def prepare_out(out: str) -> tuple[Path, str]:
+    """Check the picture to write before reading any input: a format matplotlib writes, in an
+    existing folder that takes files. Returns the temporary file it is drawn to, in that folder (then
+    renamed onto ``out``, so a failure leaves any earlier picture there), and the format."""
+    path = Path(out)
+    formats = sorted(FigureCanvasAgg.get_supported_filetypes())
+    if path.is_dir():
+        raise SystemExit(f"plot_learning.py: the output {out} is a folder; give the picture's file name")
+    fmt = path.suffix[1:].lower()
+    if fmt == "csv":
+        raise SystemExit(f"plot_learning.py: the output {out} is a .csv; the first argument is the picture to "
+                         f"write (e.g. curve.png), then the metrics.csv files")
+    if fmt not in formats:
+        raise SystemExit(f"plot_learning.py: cannot write the picture {out!r}: its name must end with one of "
+                         + ", ".join(f".{f}" for f in formats))
+    folder = path.parent
+    if not folder.is_dir():
+        raise SystemExit(f"plot_learning.py: the folder {folder} of the output {out} does not exist")
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f"{path.stem}.", suffix=f".part{path.suffix}", dir=folder)
+    except OSError as e:
+        raise SystemExit(f"plot_learning.py: cannot write into the folder {folder} of the output {out}: "
+                         f"{e.strerror or e}") from None
+    umask = os.umask(0)
+    os.umask(umask)
+    os.fchmod(fd, 0o666 & ~umask)  # the permissions a plainly created file gets (mkstemp's are 0600)
+    os.close(fd)
+    return Path(tmp), fmt
 
 
 def main(argv=None) -> None:
@@ -55,6 +152,18 @@ def main(argv=None) -> None:
     if len(labels) != len(args.csvs):
         raise SystemExit(f"--labels gave {len(labels)} labels for {len(args.csvs)} files")
 
+    tmp, fmt = prepare_out(args.out)
+    try:
+        drawn = draw(args, labels, tmp, fmt)
+        os.replace(tmp, args.out)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    print(f"wrote {args.out}: " + "; ".join(drawn))
+
+
+def draw(args, labels: list[str], picture: Path, fmt: str) -> list[str]:
+    """Read the runs and draw their curves into ``picture``; the names of the curves drawn."""
     fig, ax = plt.subplots(figsize=(7.5, 4.2), dpi=110)
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     drawn: list[str] = []
@@ -91,8 +200,12 @@ def main(argv=None) -> None:
         ax.legend(fontsize=7, loc="lower right")
     ax.set_title(args.title or ", ".join(labels), fontsize=9)
     fig.tight_layout()
-    fig.savefig(args.out)
-    print(f"wrote {args.out}: " + "; ".join(drawn))
+    try:
+        fig.savefig(picture, format=fmt)
+    except (OSError, RuntimeError, ValueError) as e:
+        raise SystemExit(f"plot_learning.py: cannot write {args.out}: {e}") from None
+    plt.close(fig)
+    return drawn
 
 
 if __name__ == "__main__":

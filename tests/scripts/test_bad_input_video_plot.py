@@ -1,0 +1,164 @@
+"""Bad input to export_video.py and plot_learning.py: a clear message on stderr, a non-zero exit, no
+traceback, and nothing written or lost. The scripts run as a user runs them, in a subprocess."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+ENV = {**{k: v for k, v in os.environ.items() if k != "PYOPENGL_PLATFORM"},
+       "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+
+
+def run(*args, timeout=120):
+    return subprocess.run([sys.executable, *args], cwd=ROOT, env=ENV, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def refused(proc, *messages):
+    assert proc.returncode != 0, proc.stdout + proc.stderr
+    assert "Traceback" not in proc.stderr, proc.stderr[-3000:]
+    for message in messages:
+        assert message in proc.stderr, proc.stderr[-3000:]
+
+
+# --------------------------------------------------------------------------- export_video.py
+@pytest.mark.parametrize("args, messages", [
+    (["--episodes", "0"], ["--episodes", "integer >= 1"]),
+    (["--episodes", "-2"], ["--episodes", "integer >= 1"]),
+    (["--task", "bogus"], ["unknown task 'bogus'", "pickup apple", "slice bread with knife"]),
+    (["--max-steps", "0"], ["--max-steps", "integer >= 1"]),
+    (["--seed", "-1"], ["--seed", "integer >= 0"]),
+    (["--camera", "top"], ["--camera", "invalid choice: 'top'", "over_shoulder", "overview"]),
+    (["--fps", "0"], ["--fps", "integer >= 1"]),
+    (["--fps", "-3"], ["--fps", "integer >= 1"]),
+    (["--out", "/proc/kitchen_mj_nope/x.mp4"], ["cannot make the folder /proc/kitchen_mj_nope"]),
+    (["--out", "/proc/kitchen_mj_nope.mp4"], ["cannot write into the folder /proc"]),
+    (["--out", "{tmp}/v.avi"], ["must be an .mp4 file"]),
+    (["--out", "{tmp}/file.txt/sub/v.mp4"], ["file.txt is not a folder"]),
+])
+def test_export_video_refuses_bad_arguments_before_writing_anything(tmp_path, args, messages):
+    (tmp_path / "file.txt").write_text("kept")
+    args = [a.replace("{tmp}", str(tmp_path)) for a in args]
+    if "--out" not in args:
+        args += ["--out", str(tmp_path / "sub" / "v.mp4")]
+    proc = run("scripts/export_video.py", "--policy", "random", "--max-steps", "2", *args)
+    refused(proc, *messages)
+    assert "wrote" not in proc.stdout
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file.txt"]  # no video, no folder, no temporary file
+    assert (tmp_path / "file.txt").read_text() == "kept"
+
+
+def test_export_video_interrupted_midway_keeps_the_previous_video(tmp_path):
+    out = tmp_path / "v.mp4"
+    out.write_bytes(b"the previous video")
+    proc = subprocess.Popen([sys.executable, "scripts/export_video.py", "--policy", "random", "--episodes", "500",
+                             "--task", "pickup apple", "--fps", "30", "--out", str(out)],
+                            cwd=ROOT, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        # wait until the encoder has written video data somewhere in the folder (or clobbered --out)
+        deadline = time.monotonic() + 180
+        while time.monotonic() < deadline and proc.poll() is None:
+            if out.read_bytes() != b"the previous video" or any(
+                    p != out and p.stat().st_size > 0 for p in tmp_path.iterdir()):
+                break
+            time.sleep(0.2)
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(1.0)  # midway through writing
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert out.read_bytes() == b"the previous video"
+    assert [p.name for p in tmp_path.iterdir()] == ["v.mp4"]  # the partial video was removed
+    assert proc.returncode != 0 and "wrote" not in stdout
+    assert "Traceback" not in stderr and "interrupted" in stderr, stderr[-3000:]
+
+
+# --------------------------------------------------------------------------- plot_learning.py
+HEADER = "step,tag,value,wall_time\r\n"  # train.py's Logger writes csv.writer's \r\n lines
+
+
+def metrics(folder: Path, *rows: str, tail: str = "") -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / "metrics.csv"
+    path.write_bytes((HEADER + "".join(r + "\r\n" for r in rows) + tail).encode())
+    return path
+
+
+GOOD = [f"{1000 * i},charts/success_rate,{0.1 * i:.6g},{100 + 60 * i:.3f}" for i in range(1, 5)]
+
+
+def test_plot_learning_skips_the_partial_last_line_of_a_killed_run(tmp_path):
+    csv = metrics(tmp_path / "A", *GOOD, tail="5000,charts/succ")  # killed while writing the row
+    png = tmp_path / "curve.png"
+    proc = run("scripts/plot_learning.py", str(png), str(csv))
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == f"wrote {png}: A: training episodes"
+    assert "partial last line 6" in proc.stderr and "Traceback" not in proc.stderr
+    assert png.stat().st_size > 10_000
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["A", "curve.png"]
+
+
+def test_plot_learning_takes_integral_float_steps(tmp_path):
+    csv = metrics(tmp_path / "A", "3e5,charts/success_rate,0.2,100.0", "4e5,charts/success_rate,nan,160.0",
+                  "500000,charts/success_rate,0.4,220.0")
+    png = tmp_path / "curve.png"
+    proc = run("scripts/plot_learning.py", str(png), str(csv))
+    assert proc.returncode == 0, proc.stderr
+    assert png.stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("rows, message", [
+    ([GOOD[0], "2000,charts/success_rate,0.2", *GOOD[2:]], "line 3: 3 fields where the header has 4"),
+    ([GOOD[0], "abc,charts/success_rate,0.2,160.0", GOOD[2]], "line 3: step 'abc' is not a whole number"),
+    ([GOOD[0], "2000.5,charts/success_rate,0.2,160.0", GOOD[2]], "line 3: step '2000.5' is not a whole number"),
+    ([GOOD[0], "2000,charts/success_rate,high,160.0", GOOD[2]], "line 3: value 'high' is not a number"),
+    (["1000,charts/success_rate,0.1,noon", *GOOD[1:]], "line 2: wall_time 'noon' is not a number"),
+])
+def test_plot_learning_names_the_file_and_line_of_a_malformed_row(tmp_path, rows, message):
+    csv = metrics(tmp_path / "A", *rows)
+    png = tmp_path / "curve.png"
+    png.write_bytes(b"the previous picture")
+    refused(run("scripts/plot_learning.py", str(png), str(csv)), f"{csv}: {message}")
+    assert png.read_bytes() == b"the previous picture"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["A", "curve.png"]  # no temporary file left
+
+
+def test_plot_learning_refuses_unreadable_inputs_naming_them(tmp_path):
+    good = metrics(tmp_path / "A", *GOOD)
+    binary = tmp_path / "B" / "metrics.csv"
+    binary.parent.mkdir()
+    binary.write_bytes(bytes(range(256)) * 8)
+    png = tmp_path / "curve.png"
+    for bad, message in ((tmp_path / "none.csv", f"{tmp_path / 'none.csv'}: cannot read it: No such file"),
+                         (tmp_path / "A", f"{tmp_path / 'A'}: is a folder"),
+                         (binary, f"{binary}: not a text file")):
+        refused(run("scripts/plot_learning.py", str(png), str(good), str(bad)), message)
+        assert not png.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["A", "B"]
+
+
+def test_plot_learning_checks_the_output_before_reading_inputs(tmp_path):
+    a, b = metrics(tmp_path / "A", *GOOD), metrics(tmp_path / "B", *GOOD)
+    before = a.read_bytes()
+    missing = str(tmp_path / "none" / "metrics.csv")  # never read: the output is refused first
+    for out, message in (("/proc/kitchen_mj_nope.png", "cannot write into the folder /proc"),
+                         (str(tmp_path / "o.xyz"), "must end with one of"),
+                         (str(tmp_path / "nodir" / "o.png"), "does not exist"),
+                         (str(tmp_path / "A"), "is a folder")):
+        proc = run("scripts/plot_learning.py", out, missing)
+        refused(proc, message)
+        assert "none" not in proc.stderr
+    proc = run("scripts/plot_learning.py", str(a), str(b))  # forgot the picture
+    refused(proc, f"the output {a} is a .csv", "picture to write")
+    assert a.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["A", "B"]
+    assert sorted(p.name for p in (tmp_path / "A").iterdir()) == ["metrics.csv"]
