@@ -134,8 +134,17 @@ def bench_vector(steps: int, seed: int, num_envs: int, vector: str) -> float:
     return n * num_envs / dt
 
 
+def worker_counts(text: str) -> list[int] | None:
+    """``--vector``'s comma-separated worker counts (each >= 1), or None when it is not that."""
+    try:
+        counts = [int(c) for c in text.split(",")]
+    except ValueError:
+        return None
+    return counts if all(c >= 1 for c in counts) else None
+
+
 def main_vector(args) -> None:
-    counts = [int(c) for c in args.vector.split(",")]
+    counts = worker_counts(args.vector)
     configs = [(1, "sync")] + [(c, "async") for c in counts]
     rows = {c: [] for c in configs}
     for k in range(args.repeats):
@@ -150,13 +159,17 @@ def main_vector(args) -> None:
         print(f"{vector:5s} vector env, {num_envs} env(s): {med:6.0f} env steps/s   ratio to one in-process env {med / base:.2f}")
 
 
-def main():
+def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=5000, help="steps per window")
     ap.add_argument("--repeats", type=int, default=3, help="windows; medians are printed")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--vector", default="", help="comma-separated worker counts: time train.py's vector envs instead")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
+    if args.steps < 1 or args.repeats < 1:
+        ap.error(f"--steps and --repeats take whole numbers >= 1; got {args.steps} and {args.repeats}")
+    if args.vector and worker_counts(args.vector) is None:
+        ap.error(f"--vector takes comma-separated numbers of workers, each >= 1 (e.g. 1,2,4); got {args.vector!r}")
     if args.vector:
         return main_vector(args)
     rows: dict[str, list] = {k: [] for k in ("bare", "culled", "sim0", "sim", "env0", "env")}

@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import signal
 import subprocess
 import sys
@@ -65,8 +66,44 @@ def parse_args(argv=None) -> argparse.Namespace:
         p.error(f"--minutes must be a positive number of minutes; got {args.minutes}")
     if args.pickup_steps <= 0 or args.episodes <= 0:
         p.error(f"--pickup-steps and --episodes must be positive; got {args.pickup_steps} and {args.episodes}")
+    if args.eval_seed < 0:
+        p.error(f"--eval-seed must be a whole number >= 0 (a numpy seed); got {args.eval_seed}")
+    if args.eval_max_steps <= 0:
+        p.error(f"--eval-max-steps must be a positive number of steps; got {args.eval_max_steps}")
     args.run_name = args.run_name or f"bench_learning_{args.model}_{args.encoder}_s{args.seed}"
     return args
+
+
+def check_json(path: Path, run_dir: Path) -> str | None:
+    """Why the report cannot be written to ``path``, or None: checked before the training, leaving
+    nothing. A report in the run folder, which the training makes, is left to the end."""
+    if path.is_dir():
+        return f"--json {path} is a folder; give the path of a file to write the report to"
+    if path.parent.resolve() == run_dir.resolve():
+        return None
+    if not path.parent.is_dir():
+        return f"--json {path}: the folder {path.parent} does not exist"
+    if path.exists() and not path.is_file():
+        return f"--json {path} exists and is not a regular file"
+    probe = path.with_name(path.name + ".part")
+    try:
+        probe.open("w").close()
+    except OSError as err:
+        return f"--json {path}: cannot write a file in {path.parent} ({err.strerror})"
+    probe.unlink(missing_ok=True)
+    return None
+
+
+def write_json(path: Path, report: dict) -> None:
+    """``report`` into ``path`` through ``path.part`` and a rename (no half-written report; the
+    .part is removed when it fails)."""
+    tmp = path.with_name(path.name + ".part")
+    try:
+        tmp.write_text(json.dumps(report, indent=1))
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def train_command(args) -> list[str]:
@@ -103,6 +140,9 @@ def main(argv=None) -> int:
     if run_dir.exists():
         raise SystemExit(f"bench_learning: {run_dir} exists; a benchmark trains from scratch: pass another "
                          f"--run-name, or remove that folder")
+    problem = check_json(Path(args.json), run_dir) if args.json else None
+    if problem:
+        raise SystemExit(f"bench_learning: {problem}")
     cmd = train_command(args)
     print("bench_learning: " + " ".join(cmd), flush=True)
     status, how, wall = train_for(cmd, args.minutes * 60.0)
@@ -139,7 +179,11 @@ def main(argv=None) -> int:
     print(f"  {'target':10s} " + " ".join(f"{'>= ' + format(TARGETS[c], '.2f'):>11s}    " for c in TARGETS)
           + "(the paper: 0.90 / 0.92)")
     if args.json:
-        Path(args.json).write_text(json.dumps(report, indent=1))
+        try:
+            write_json(Path(args.json), report)
+        except OSError as err:
+            raise SystemExit(f"bench_learning: cannot write --json {args.json}: {err.strerror or err} "
+                             f"(the figures are above, and the evaluation in {out})") from None
     return 0
 
 

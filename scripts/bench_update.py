@@ -114,6 +114,11 @@ def main() -> None:
     opts = p.parse_args()
     if opts.profile < 0 or opts.top < 1:
         p.error(f"--profile takes a number of updates >= 0 and --top one >= 1; got {opts.profile} and {opts.top}")
+    for flag in ("threads", "rounds", "updates", "batch_size"):
+        if getattr(opts, flag) < 1:
+            p.error(f"--{flag.replace('_', '-')} takes a whole number >= 1; got {getattr(opts, flag)}")
+    if not 1 <= opts.tokens <= language.MAX_TOKENS:
+        p.error(f"--tokens takes a number of tokens from 1 to {language.MAX_TOKENS}; got {opts.tokens}")
     torch.set_num_threads(opts.threads)
     rng = np.random.default_rng(0)
     if opts.profile:

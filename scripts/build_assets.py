@@ -1158,7 +1158,23 @@ def main(argv=None):
     ap.add_argument("--out", default=str(DEFAULT_OUT), help="output folder (default: repo assets/)")
     ap.add_argument("-q", "--quiet", action="store_true")
     args = ap.parse_args(argv)
-    build(args.out, verbose=not args.quiet)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise SystemExit(f"build_assets.py: --out {out} is not a folder; give the folder to write "
+                         "meshes/, textures/ and manifest.json into")
+    try:  # the folders first, as build() makes them: a path that cannot hold them fails before any work
+        for sub in ("meshes", "textures"):
+            (out / sub).mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise SystemExit(f"build_assets.py: cannot make the output folder --out {out} "
+                         f"({err.strerror}: {err.filename})") from None
+    try:
+        build(out, verbose=not args.quiet)
+    except OSError as err:
+        raise SystemExit(f"build_assets.py: cannot write the assets into --out {out} "
+                         f"({err.strerror}: {err.filename})") from None
+    except RuntimeError as err:  # cv2.imwrite refused a texture
+        raise SystemExit(f"build_assets.py: cannot write the assets into --out {out} ({err})") from None
 
 
 if __name__ == "__main__":

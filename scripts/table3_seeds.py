@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import re
 import sys
 from pathlib import Path
@@ -55,8 +56,11 @@ def find_rows(results_dir: Path, prefixes: list[str] | None = None) -> list[dict
             train, stamp, results = saved["train"], saved["stamp"], saved["results"]
             seed = train["seed"]
             success = {c: float(results[c]["success"]) for c in COLUMNS}
-        except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
             raise SeedsError(f"{path}: not a row kept by table3.py --results ({type(exc).__name__}: {exc})") from exc
+        problem = _row_problem(train, stamp, seed)
+        if problem:
+            raise SeedsError(f"{path}: not a row kept by table3.py --results ({problem})")
         rows.append({"path": path, "prefix": m["prefix"], "model": m["model"],
                      "weights": m["weights"] or "online", "seed": seed,
                      "train": {k: v for k, v in train.items() if k not in ("model", "seed")},
@@ -69,6 +73,47 @@ def find_rows(results_dir: Path, prefixes: list[str] | None = None) -> list[dict
         raise SeedsError(f"no rows kept by table3.py --results in {results_dir} "
                          f"(files named <prefix>_<model>[_averaged].json, model one of {', '.join(MODEL_NAMES)})")
     return rows
+
+
+def _row_problem(train, stamp, seed) -> str | None:
+    """What in a row's settings is not as table3.py writes them, or None."""
+    for key, value in (("train", train), ("stamp", stamp)):
+        if not isinstance(value, dict):
+            return f"its \"{key}\" is of type {type(value).__name__}, not an object"
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        return f"its train.seed is {seed!r}, not an integer"
+    train_arg = train.get("train_arg", [])
+    if not isinstance(train_arg, list) or not all(isinstance(a, str) for a in train_arg):
+        return f"its train.train_arg is {train_arg!r}, not a list of train.py arguments (strings)"
+    return None
+
+
+def check_out(out: Path) -> str | None:
+    """Why the table cannot be written to ``out``, or None: found before any work, and nothing left there."""
+    if out.is_dir():
+        return f"--out {out} is a folder; give the path of a file to write the table to"
+    if not out.parent.is_dir():
+        return f"--out {out}: the folder {out.parent} does not exist"
+    if out.exists() and not out.is_file():
+        return f"--out {out} exists and is not a regular file"
+    probe = out.with_name(out.name + ".part")
+    try:
+        probe.open("w").close()
+    except OSError as exc:
+        return f"--out {out}: cannot write a file in {out.parent} ({exc.strerror})"
+    probe.unlink(missing_ok=True)
+    return None
+
+
+def write_atomic(out: Path, text: str) -> None:
+    """``text`` into ``out`` through ``out.part`` and a rename; the .part is removed when it fails."""
+    tmp = out.with_name(out.name + ".part")
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, out)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def _differences(a: dict, b: dict) -> list[str]:
@@ -152,6 +197,11 @@ def main(argv=None) -> int:
         prefixes = [p.strip() for p in args.prefixes.split(",") if p.strip()]
         if not prefixes:
             ap.error(f"--prefixes takes a comma-separated list of table3.py prefixes; got {args.prefixes!r}")
+    out = Path(args.out) if args.out else None
+    problem = check_out(out) if out is not None else None
+    if problem:
+        print(f"table3_seeds.py: {problem}", file=sys.stderr)
+        return 2
     try:
         rows = find_rows(Path(args.results), prefixes)
         check_poolable(rows)
@@ -159,11 +209,12 @@ def main(argv=None) -> int:
         print(f"table3_seeds.py: {exc}", file=sys.stderr)
         return 2
     text = table(rows)
-    if args.out:
-        out = Path(args.out)
-        tmp = out.with_name(out.name + ".part")
-        tmp.write_text(text)
-        tmp.replace(out)
+    if out is not None:
+        try:
+            write_atomic(out, text)
+        except OSError as exc:
+            print(f"table3_seeds.py: cannot write --out {out}: {exc.strerror or exc}", file=sys.stderr)
+            return 2
     print(text, end="")
     return 0
 
