@@ -99,14 +99,17 @@ def atomic_write(path: str | os.PathLike, write: Callable[[Any], None], keep_pre
 
 def check_writable(path: str | os.PathLike) -> Path:
     """Make sure ``atomic_write(path, ...)`` can write ``path`` later (before a long run whose
-    result goes there): not a folder, and its folder can be made and holds a new file. Raises
-    ``CheckpointWriteError`` naming the file and why; creates the missing folders and nothing else."""
+    result goes there): not a folder or other non-file, in an existing folder that takes a new
+    file. Raises ``CheckpointWriteError`` naming the file and why; leaves nothing behind."""
     path = Path(path)
     if path.is_dir():
-        raise CheckpointWriteError(f"cannot write {path}: it is a folder")
+        raise CheckpointWriteError(f"cannot write {path}: it is a folder; give the path of a file")
+    if path.exists() and not path.is_file():
+        raise CheckpointWriteError(f"cannot write {path}: it exists and is not a regular file")
+    if not path.parent.is_dir():
+        raise CheckpointWriteError(f"cannot write {path}: the folder {path.parent} does not exist")
     probe = path.with_name(path.name + ".tmp")
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
         with open(probe, "xb"):
             pass
     except FileExistsError:  # a temporary file left behind: atomic_write replaces it

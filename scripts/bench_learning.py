@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import signal
 import subprocess
 import sys
@@ -36,6 +35,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from agent import machine  # noqa: E402
+from agent.checkpoint import CheckpointWriteError, atomic_write, check_writable  # noqa: E402
 
 TARGETS = {"pickup / seen desc": 0.9, "pickup / unseen desc": 0.85}  # issue #4; the paper: 0.90 / 0.92
 NAMES = {"pickup / seen desc": "training desc", "pickup / unseen desc": "held-out desc"}
@@ -77,33 +77,19 @@ def parse_args(argv=None) -> argparse.Namespace:
 def check_json(path: Path, run_dir: Path) -> str | None:
     """Why the report cannot be written to ``path``, or None: checked before the training, leaving
     nothing. A report in the run folder, which the training makes, is left to the end."""
-    if path.is_dir():
-        return f"--json {path} is a folder; give the path of a file to write the report to"
-    if path.parent.resolve() == run_dir.resolve():
+    if not path.is_dir() and path.parent.resolve() == run_dir.resolve():
         return None
-    if not path.parent.is_dir():
-        return f"--json {path}: the folder {path.parent} does not exist"
-    if path.exists() and not path.is_file():
-        return f"--json {path} exists and is not a regular file"
-    probe = path.with_name(path.name + ".part")
     try:
-        probe.open("w").close()
-    except OSError as err:
-        return f"--json {path}: cannot write a file in {path.parent} ({err.strerror})"
-    probe.unlink(missing_ok=True)
+        check_writable(path)
+    except CheckpointWriteError as e:
+        return f"--json: {e}"
     return None
 
 
 def write_json(path: Path, report: dict) -> None:
-    """``report`` into ``path`` through ``path.part`` and a rename (no half-written report; the
-    .part is removed when it fails)."""
-    tmp = path.with_name(path.name + ".part")
-    try:
-        tmp.write_text(json.dumps(report, indent=1))
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    """``report`` into ``path`` through a temporary file and a rename (no half-written report)."""
+    data = json.dumps(report, indent=1).encode()
+    atomic_write(path, lambda f: f.write(data), keep_prev=False)
 
 
 def train_command(args) -> list[str]:

@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import re
 import sys
 from pathlib import Path
@@ -26,6 +25,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from agent.checkpoint import CheckpointWriteError, atomic_write, check_writable  # noqa: E402
 from agent.models import MODEL_NAMES  # noqa: E402
 from agent.policy import WEIGHTS  # noqa: E402
 
@@ -90,30 +90,17 @@ def _row_problem(train, stamp, seed) -> str | None:
 
 def check_out(out: Path) -> str | None:
     """Why the table cannot be written to ``out``, or None: found before any work, and nothing left there."""
-    if out.is_dir():
-        return f"--out {out} is a folder; give the path of a file to write the table to"
-    if not out.parent.is_dir():
-        return f"--out {out}: the folder {out.parent} does not exist"
-    if out.exists() and not out.is_file():
-        return f"--out {out} exists and is not a regular file"
-    probe = out.with_name(out.name + ".part")
     try:
-        probe.open("w").close()
-    except OSError as exc:
-        return f"--out {out}: cannot write a file in {out.parent} ({exc.strerror})"
-    probe.unlink(missing_ok=True)
+        check_writable(out)
+    except CheckpointWriteError as e:
+        return f"--out: {e}"
     return None
 
 
 def write_atomic(out: Path, text: str) -> None:
-    """``text`` into ``out`` through ``out.part`` and a rename; the .part is removed when it fails."""
-    tmp = out.with_name(out.name + ".part")
-    try:
-        tmp.write_text(text)
-        os.replace(tmp, out)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    """``text`` into ``out`` through a temporary file and a rename (removed when it fails)."""
+    data = text.encode()
+    atomic_write(out, lambda f: f.write(data), keep_prev=False)
 
 
 def _differences(a: dict, b: dict) -> list[str]:

@@ -124,7 +124,7 @@ def test_table3_seeds_refuses_malformed_rows_naming_the_file(tmp_path, change, w
     out.write_text("an earlier table\n")
     res = script("table3_seeds.py", rows, "--out", out)
     refused(res, str(rows / "t3s2_ours.json"), *words, code=2)
-    assert out.read_text() == "an earlier table\n" and not (tmp_path / "table.md.part").exists()
+    assert out.read_text() == "an earlier table\n" and sorted(p.name for p in tmp_path.glob("table.md*")) == ["table.md"]
 
 
 # --- bench_env.py, bench_update.py ---------------------------------------------------------------
