@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import tempfile
 import textwrap
 from pathlib import Path
 
@@ -24,6 +23,7 @@ import cv2  # noqa: E402
 import imageio.v2 as imageio  # noqa: E402
 import numpy as np  # noqa: E402
 
+from agent.files import temp_beside  # noqa: E402  (no torch)
 from kitchen_mj import tasks as tasks_mod  # noqa: E402
 from kitchen_mj.core import KitchenCore  # noqa: E402
 from kitchen_mj.expert import Expert  # noqa: E402
@@ -109,16 +109,12 @@ def prepare_out(out: Path) -> tuple[Path, list[Path]]:
         raise SystemExit(f"export_video.py: cannot make the folder {out.parent} for --out {out}: "
                          f"{e.strerror or e}") from None
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f"{out.stem}.", suffix=".part.mp4", dir=out.parent)
+        tmp = temp_beside(out, ".part.mp4")
     except OSError as e:
         remove_folders(made)
         raise SystemExit(f"export_video.py: cannot write into the folder {out.parent} for --out {out}: "
                          f"{e.strerror or e}") from None
-    umask = os.umask(0)
-    os.umask(umask)
-    os.fchmod(fd, 0o666 & ~umask)  # the permissions a plainly created file gets (mkstemp's are 0600)
-    os.close(fd)
-    return Path(tmp), made
+    return tmp, made
 
 
 def remove_folders(made: list[Path]) -> None:

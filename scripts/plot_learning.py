@@ -17,7 +17,6 @@ import io
 import math
 import os
 import sys
-import tempfile
 from collections import defaultdict
 from pathlib import Path
 
@@ -26,6 +25,9 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from agent.files import temp_beside  # noqa: E402  (no torch)
 
 MARKERS = ("o", "s", "^", "D", "v")
 LINESTYLES = ("--", ":", "-.", (0, (5, 1)), (0, (1, 1)))
@@ -129,15 +131,11 @@ def prepare_out(out: str) -> tuple[Path, str]:
     if not folder.is_dir():
         raise SystemExit(f"plot_learning.py: the folder {folder} of the output {out} does not exist")
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f"{path.stem}.", suffix=f".part{path.suffix}", dir=folder)
+        tmp = temp_beside(path, f".part{path.suffix}")
     except OSError as e:
         raise SystemExit(f"plot_learning.py: cannot write into the folder {folder} of the output {out}: "
                          f"{e.strerror or e}") from None
-    umask = os.umask(0)
-    os.umask(umask)
-    os.fchmod(fd, 0o666 & ~umask)  # the permissions a plainly created file gets (mkstemp's are 0600)
-    os.close(fd)
-    return Path(tmp), fmt
+    return tmp, fmt
 
 
 def main(argv=None) -> None:

@@ -1,0 +1,20 @@
+"""File helpers without torch, for the scripts that write outputs through a temporary file."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+
+def temp_beside(path: str | os.PathLike, suffix: str) -> Path:
+    """A new empty file in ``path``'s folder, named ``<stem>.XXXX<suffix>``, with the permissions
+    a plainly created file gets (mkstemp's are 0600), to write into and then ``os.replace`` onto
+    ``path``. OSError when the folder takes no new file."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f"{path.stem}.", suffix=suffix, dir=path.parent)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.fchmod(fd, 0o666 & ~umask)
+    os.close(fd)
+    return Path(tmp)
