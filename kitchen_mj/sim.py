@@ -5,7 +5,8 @@ and the objects' states; it applies one discrete action and says what happened; 
 egocentric rgb frame and the ids of the interactable objects in it from a segmentation render.
 
 Physics only runs when something was let go (place, slice): navigation is kinematic, and a held
-object is carried by a weld to the hand and put at its weld pose after every move, so the scene
+object is carried by a weld to the hand and put at its weld pose after every move (with what lies
+in it, for a plate, pot or pan, kept where it lies in it), so the scene
 stays at rest and the frame is a pure function of the state. That makes a frame cache possible:
 frames are keyed by the agent's pose and the sequence of world changes since reset.
 """
@@ -186,6 +187,7 @@ class KitchenSim:
         mujoco.mju_quat2Mat(Rrel, HOLD_QUAT)
         Rrel = Rrel.reshape(3, 3)
         self._held_pts = {b: hand + rel + m.geom_pos[gs] @ Rrel.T for b, gs in self.body_collision.items()}
+        self._hold_pos, self._hold_R = hand + rel, Rrel  # a held body's origin and rotation, head frame
         self._held_r = {b: m.geom_rbound[gs] for b, gs in self.body_collision.items()}
         # horizontal radius of each movable body around its origin
         self.footprint = {b: float(max(np.hypot(*m.geom_pos[g][:2]) + m.geom_rbound[g] for g in gs))
@@ -284,6 +286,11 @@ class KitchenSim:
         self.history: tuple = ()  # world changes since reset: the frame cache's key
         self._frame: Frame | None = None
         self.obj_body = {o.id: self.model.body(o.bodies[0]).id for o in OBJECTS}
+        # what the held receptacle carries: object id -> (body, position, quaternion in its frame)
+        self.carried: dict[int, tuple[int, np.ndarray, np.ndarray]] = {}
+        self._carried_pts = None  # their collision geoms in the head frame (centres, radii)
+        self._carried_hits: dict = {}
+        self._contents_cache: dict[int, tuple[int, ...]] = {}
         for e in self.weld.values():
             self.data.eq_active[e] = 0
 
@@ -323,7 +330,24 @@ class KitchenSim:
         d.qpos[a:a + 3] = pos
         d.qpos[a + 3:a + 7] = quat
         d.qvel[self.vadr[b]:self.vadr[b] + 6] = 0
+        self._put_carried(pos, quat)
         mujoco.mj_kinematics(m, d)
+
+    def _put_carried(self, pos: np.ndarray, quat: np.ndarray):
+        """Put what the held receptacle carries where it lies in it, for the receptacle at pos, quat."""
+        d = self.data
+        if not self.carried:
+            return
+        R = np.empty(9)
+        mujoco.mju_quat2Mat(R, quat)
+        R = R.reshape(3, 3)
+        q = np.empty(4)
+        for body, rel_pos, rel_quat in self.carried.values():
+            a = self.qadr[body]
+            d.qpos[a:a + 3] = pos + R @ rel_pos
+            mujoco.mju_mulQuat(q, quat, rel_quat)
+            d.qpos[a + 3:a + 7] = q
+            d.qvel[self.vadr[body]:self.vadr[body] + 6] = 0
 
     # ---------------------------------------------------------------- queries
     def camera_position(self) -> np.ndarray:
@@ -364,6 +388,23 @@ class KitchenSim:
             if np.all(np.abs(local) <= self.model.site_size[s] + _IN_SLACK):
                 return True
         return False
+
+    def contents(self, rid: int) -> tuple[int, ...]:
+        """Ids (sorted) of the movable objects resting in or on receptacle rid, and in or on those
+        (an apple on a plate in the pan): what comes along when rid is picked up."""
+        found = self._contents_cache.get(rid)
+        if found is None:
+            seen, todo = set(), [rid]
+            while todo:
+                r = todo.pop()
+                for o in self.movable:
+                    o = int(o)
+                    if o != rid and o not in seen and self.is_in(o, r):
+                        seen.add(o)
+                        if OBJECTS[o - 1].has(RECEPTACLE):
+                            todo.append(o)
+            found = self._contents_cache[rid] = tuple(sorted(seen))
+        return found
 
     # ---------------------------------------------------------------- rendering
     def frame(self) -> Frame:
@@ -448,7 +489,15 @@ class KitchenSim:
         if why or not held:
             return q, why
         hit = self.held_hits(q, self.obj_body[held])
-        return (p, f"the held {OBJECTS[held - 1].name} would hit the {hit}") if hit else (q, "")
+        if hit:
+            return p, f"the held {OBJECTS[held - 1].name} would hit the {hit}"
+        if held == self.held and self._carried_pts is not None:
+            hit = self._carried_hits.get(q)
+            if hit is None:
+                hit = self._carried_hits[q] = self._hits(q, *self._carried_pts)
+            if hit:
+                return p, f"what the held {OBJECTS[held - 1].name} carries would hit the {hit}"
+        return q, ""
 
     def _next_pose(self, p: Pose, a: int) -> tuple[Pose, str]:
         if a < 4:
@@ -479,12 +528,16 @@ class KitchenSim:
         return hit
 
     def _held_hits(self, pose: Pose, body: int) -> str:
+        return self._hits(pose, self._held_pts[body], self._held_r[body])
+
+    def _hits(self, pose: Pose, pts: np.ndarray, r: np.ndarray) -> str:
+        """'' if spheres of radii r at pts (head frame) stay clear of walls, floor and fixtures at
+        pose; else what they run into."""
         yaw, pitch = pose.yaw, math.radians(pose.pitch * PITCH_STEP)
         cy, sy, cp, sp = math.cos(yaw), math.sin(yaw), math.cos(pitch), math.sin(pitch)
         R = np.array([[cy * cp, -sy, cy * sp], [sy * cp, cy, sy * sp], [-sp, 0.0, cp]])  # Rz(yaw) @ Ry(pitch)
         x, y = pose.xy
-        c = np.array([x, y, EYE_HEIGHT]) + self._held_pts[body] @ R.T
-        r = self._held_r[body]
+        c = np.array([x, y, EYE_HEIGHT]) + pts @ R.T
         if ((c[:, 0] < r) | (c[:, 0] > ROOM[0] - r) | (c[:, 1] < r) | (c[:, 1] > ROOM[1] - r)).any():
             return "wall"
         if (c[:, 2] < r).any():
@@ -511,6 +564,11 @@ class KitchenSim:
             hit = self.held_hits(self.pose, self.obj_body[o])
             if hit:
                 return f"no room to hold the {spec.name} here: it would hit the {hit}"
+            inside = self.contents(o) if spec.has(RECEPTACLE) else ()
+            if inside:
+                hit = self._hits(self.pose, *self._content_pts(self.obj_body[o], inside))
+                if hit:
+                    return f"no room to hold the {spec.name} here: what it carries would hit the {hit}"
             return ""
         if name == "place":
             if not self.held:
@@ -519,6 +577,8 @@ class KitchenSim:
                 return f"{spec.name} is not a receptacle"
             if o == self.held:
                 return f"cannot place {spec.name} in itself"
+            if o in self.carried:
+                return f"cannot place {OBJECTS[self.held - 1].name} in the {spec.name} it carries"
             return ""
         if name == "slice":
             if not spec.has(SLICEABLE):
@@ -561,6 +621,7 @@ class KitchenSim:
     def _changed(self, event: tuple, physics_error: str = "") -> StepResult:
         self.history = self.history + ((event, self.pose),)
         self._frame = None
+        self._contents_cache = {}
         return StepResult(True, "", event, physics_error)
 
     def _pickup(self, b: int, o: int) -> StepResult:
@@ -576,10 +637,31 @@ class KitchenSim:
         m.eq_data[e, 10] = 1.0
         d.eq_active[e] = 1
         self._collide(body, False)
+        inside = self.contents(o) if OBJECTS[o - 1].has(RECEPTACLE) else ()
+        if inside:  # what lies in it comes along, kept where it lies in it (and not colliding)
+            self._carried_pts = self._content_pts(body, inside)
+            self._carried_hits = {}
+            qinv = np.empty(4)
+            mujoco.mju_negQuat(qinv, d.xquat[body])
+            Rr, xr = d.xmat[body].reshape(3, 3), d.xpos[body]
+            for c in inside:
+                cb = self.obj_body[c]
+                rel_quat = np.empty(4)
+                mujoco.mju_mulQuat(rel_quat, qinv, d.xquat[cb])
+                self.carried[c] = (cb, Rr.T @ (d.xpos[cb] - xr), rel_quat)
+                self._collide(cb, False)
         self.held = o
         self._carry()
         mujoco.mj_camlight(m, d)
         return self._changed(("pickup", o))
+
+    def _content_pts(self, body: int, inside: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+        """Where the collision geoms of `inside`, lying in `body`, would be in the head frame once
+        `body` is held (centres, radii)."""
+        d = self.data
+        gs = np.concatenate([self.body_collision[self.obj_body[c]] for c in inside])
+        local = (d.geom_xpos[gs] - d.xpos[body]) @ d.xmat[body].reshape(3, 3)  # in body's frame
+        return self._hold_pos + local @ self._hold_R.T, self.model.geom_rbound[gs]
 
     def _collide(self, body: int, on: bool):
         gs = self.body_collision[body]
@@ -606,6 +688,10 @@ class KitchenSim:
         d.qpos[a:a + 3] = target
         d.qpos[a + 3:a + 7] = quat
         d.qvel[self.vadr[body]:self.vadr[body] + 6] = 0
+        self._put_carried(target, quat)  # what it carries goes in with it
+        for cb, _, _ in self.carried.values():
+            self._collide(cb, True)
+        self.carried, self._carried_pts = {}, None
         held = self.held
         self.held = 0
         err = self._settle()
@@ -676,8 +762,9 @@ class KitchenSim:
         d, m = self.data, self.model
         reach = self.footprint[body]
         z = target[2]
+        carried = {cb for cb, _, _ in self.carried.values()}
         for b in self.free_bodies:
-            if b == body:
+            if b == body or b in carried:
                 continue
             gs = self.body_collision[b]
             c, r = d.geom_xpos[gs], m.geom_rbound[gs]

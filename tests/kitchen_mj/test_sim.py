@@ -131,6 +131,123 @@ def test_long_object_leans_into_a_pot(sim):
     assert sim.is_in(ID["knife"], ID["pot"])
 
 
+def go_where_can(sim, interaction, name):
+    """Put the base at the first pose (in a fixed order) where the action is allowed now."""
+    a = action_index(interaction, name)
+    for p in all_poses(sim):
+        sim.set_pose(p)
+        if sim.action_mask()[a]:
+            return p
+    raise AssertionError(f"no pose allows {interaction} {name}")
+
+
+def relative_to(sim, body, ref):
+    """Position and rotation of body in the frame of body ref."""
+    d = sim.data
+    R = d.xmat[ref].reshape(3, 3)
+    return R.T @ (d.xpos[body] - d.xpos[ref]), R.T @ d.xmat[body].reshape(3, 3)
+
+
+@pytest.mark.parametrize("thing,receptacle", [("potato", "pot"), ("tomato", "plate"), ("knife", "pot"),
+                                              ("apple", "pan")])
+def test_a_picked_up_receptacle_carries_what_lies_in_it(sim, thing, receptacle):
+    """What lies in a plate, pot or pan comes along when it is picked up (it used to stay floating
+    where it lay), keeps its place in it through every move, turn and look, and goes down with it."""
+    sim.reset(np.random.default_rng(2))
+    go_where_can(sim, "pickup", thing)
+    do(sim, "pickup", thing)
+    go_where_can(sim, "place", receptacle)
+    do(sim, "place", receptacle)
+    t, r = ID[thing], ID[receptacle]
+    assert sim.contents(r) == (t,)
+    tb, rb = sim.obj_body[t], sim.obj_body[r]
+    pos0, rot0 = relative_to(sim, tb, rb)
+    start = sim.data.xpos[tb].copy()
+    go_where_can(sim, "pickup", receptacle)
+    do(sim, "pickup", receptacle)
+    assert sim.held == r and list(sim.carried) == [t]
+    assert not sim.model.geom_contype[sim.body_collision[tb]].any()  # carried things do not collide
+    moved = seen = 0
+    for a in (1, 4, 7, 1, 5, 6, 6, 0, 4, 4, 3, 2, 7, 0, 0, 5):
+        before = sim.data.xpos[rb].copy()
+        if sim.step(a).ok:
+            moved += not np.allclose(before, sim.data.xpos[rb])
+        pos, rot = relative_to(sim, tb, rb)
+        np.testing.assert_allclose(pos, pos0, atol=1e-9)
+        np.testing.assert_allclose(rot, rot0, atol=1e-9)
+        assert sim.is_in(t, r)
+        seen += t in sim.frame().visible
+    assert moved >= 6 and np.linalg.norm(sim.data.xpos[tb] - start) > 0.25
+    if receptacle == "plate":
+        assert seen, "what lies on a held plate is drawn with it"
+    go_where_can(sim, "place", "counter")
+    do(sim, "place", "counter")  # asserts no physics error
+    assert sim.carried == {} and sim.is_in(r, ID["counter"]) and sim.is_in(t, r)
+    np.testing.assert_array_equal(sim.model.geom_contype[sim.body_collision[tb]],
+                                  sim._contype0[sim.body_collision[tb]])
+    rest = sim.data.xpos[tb].copy()
+    mujoco.mj_step(sim.model, sim.data, nstep=250)  # one more second: it stays put
+    assert np.linalg.norm(sim.data.xpos[tb] - rest) < 2e-3
+    if thing != "knife":  # a knife leaning on the rim creeps (under 1 mm a second), then stops
+        assert np.abs(sim.data.qvel).max() < 0.05
+
+
+def test_a_held_pan_carries_a_plate_with_what_is_on_it_and_cannot_go_into_it(sim):
+    sim.reset(np.random.default_rng(1))
+    for interaction, name in (("pickup", "tomato"), ("place", "plate"), ("pickup", "plate"), ("place", "pan")):
+        go_where_can(sim, interaction, name)
+        do(sim, interaction, name)
+    assert sim.is_in(ID["plate"], ID["pan"]) and sim.is_in(ID["tomato"], ID["plate"])
+    assert sim.contents(ID["pan"]) == (ID["tomato"], ID["plate"])
+    go_where_can(sim, "pickup", "pan")
+    do(sim, "pickup", "pan")
+    assert sorted(sim.carried) == [ID["tomato"], ID["plate"]]
+    a = action_index("place", "plate")
+    assert ID["plate"] in sim.visible_in_reach() and not sim.action_mask()[a]
+    r = sim.step(a)
+    assert not r.ok and r.reason == "cannot place pan in the plate it carries"
+
+
+def test_what_a_held_pot_carries_keeps_clear_of_the_kitchen(sim):
+    """A knife leans out of the held pot: a move the pot alone could make but that would put the
+    knife into a fixture is refused, and at every pose a move reaches, MuJoCo's own collision
+    detection finds neither inside the kitchen's walls, floor or fixtures."""
+    sim.reset(np.random.default_rng(2))
+    for interaction, name in (("pickup", "knife"), ("place", "pot"), ("pickup", "pot")):
+        go_where_can(sim, interaction, name)
+        do(sim, interaction, name)
+    assert list(sim.carried) == [ID["knife"]]
+    m, d = sim.model, sim.data
+    gs = np.concatenate([sim.body_collision[sim.obj_body[ID[n]]] for n in ("knife", "pot")])
+    movable = set(sim.free_bodies)
+
+    def depth(q):
+        """Deepest contact between the carried geoms and anything that does not move at q."""
+        sim.set_pose(q)
+        m.geom_contype[gs], m.geom_conaffinity[gs] = sim._contype0[gs], sim._conaff0[gs]
+        mujoco.mj_forward(m, d)
+        m.geom_contype[gs] = m.geom_conaffinity[gs] = 0
+        worst = 0.0
+        for c in d.contact[:d.ncon]:
+            if (c.geom1 in gs) != (c.geom2 in gs):
+                other = c.geom2 if c.geom1 in gs else c.geom1
+                if m.geom_bodyid[other] not in movable:
+                    worst = min(worst, c.dist)
+        return worst
+
+    reached, refused = set(), set()
+    for p in all_poses(sim):
+        for a in range(8):
+            q, why = sim.next_pose(p, a, sim.held)
+            if not why:
+                reached.add(q)
+            elif why.startswith("what the held pot carries would hit"):
+                refused.add(sim._next_pose(p, a)[0])
+    assert refused, "some move is refused for the knife alone"
+    assert all(depth(q) < -1e-3 for q in refused)  # those would have put the knife into something
+    assert max(depth(q) for q in reached) == 0.0
+
+
 def test_slice_needs_a_cutter_and_the_object_stays_sliced(sim):
     sim.reset(np.random.default_rng(3))
     go_where_visible(sim, ID["bread"])
