@@ -35,13 +35,18 @@ class Expert:
         cells = self.sim.free_cells()
         self.poses = [Pose(int(i), int(j), h, p) for i, j in cells for h in range(4)
                       for p in range(PITCH_RANGE[0], PITCH_RANGE[1] + 1)]
-        self._graphs: dict[int, dict] = {}  # pose graph per held object: big things need room
+        self._graphs: dict = {}  # pose graph per held object: big things need room
         self.reset()
 
     def neighbours(self, held: int) -> dict:
-        g = self._graphs.get(held)
+        # what a held plate, pot or pan carries needs room too: its graph holds for this world only
+        key = (held, self.sim.history) if held == self.sim.held and self.sim.carried else held
+        g = self._graphs.get(key)
         if g is None:
-            g = self._graphs[held] = {
+            if key != held:  # keep one such graph, for the world as it is now
+                for k in [k for k in self._graphs if k != held and isinstance(k, tuple)]:
+                    del self._graphs[k]
+            g = self._graphs[key] = {
                 q: [(a, n) for a in range(NUM_NAV) for n, why in [self.sim.next_pose(q, a, held)] if not why]
                 for q in self.poses}
         return g

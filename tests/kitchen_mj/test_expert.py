@@ -89,3 +89,30 @@ def test_expert_cli_obj_obj():
         assert 0 < float(steps) <= int(max_steps) <= 100
         assert 0.0 <= float(rand) <= 1.0
     assert re.search(r"expert success over 5 task types: 1\.000", proc.stdout), proc.stdout
+
+
+def test_the_pose_graph_of_a_held_pot_makes_room_for_what_it_carries():
+    """The expert's moves while it holds a pot with a knife leaning out of it are the sim's own:
+    its pose graph for that world leaves out the moves the knife alone would block."""
+    from kitchen_mj.expert import Expert
+    from kitchen_mj.world import NUM_NAV, action_index
+
+    core = kitchen_mj.KitchenCore(split="train")
+    core.reset(np.random.default_rng(2), task="place knife in pot")
+    sim, expert = core.sim, Expert(core)
+    pot = kitchen_mj.object_by_name("pot").id
+    empty = expert.neighbours(pot)  # the pot held empty
+    for interaction, name in (("pickup", "knife"), ("place", "pot"), ("pickup", "pot")):
+        a = action_index(interaction, name)
+        for q in expert.poses:
+            sim.set_pose(q)
+            if sim.action_mask()[a]:
+                break
+        assert sim.step(a).ok
+    assert sim.held == pot and list(sim.carried) == [kitchen_mj.object_by_name("knife").id]
+    graph = expert.neighbours(pot)
+    want = {q: [(a, n) for a in range(NUM_NAV) for n, why in [sim.next_pose(q, a, pot)] if not why]
+            for q in expert.poses}
+    assert graph == want and graph != empty
+    assert sum(map(len, graph.values())) < sum(map(len, empty.values()))
+    core.close()
