@@ -17,6 +17,8 @@ ever starts from it, and an n-step return always stops at the first done flag, s
 crosses an episode boundary. ``cut(next_obs)`` ends all streams at once (a curriculum stage
 switch, a checkpoint that will be resumed with freshly reset envs): the last transition of each
 stream becomes truncated and ``next_obs`` is stored as its bootstrap observation.
+``drop_last(envs)`` takes back a step whose next observation may not be learned from (an
+episode that ended on a physics error): its predecessor becomes the episode's truncated end.
 
 n-step returns are computed at sample time: G = sum_{k<m} gamma^k r_{t+k}, where m = n, or
 fewer when an episode ends first; discount = gamma^m, or 0 if the episode terminated (a
@@ -166,6 +168,21 @@ class ReplayBuffer:
             None if next_obs.get("action_mask") is None else np.asarray(next_obs["action_mask"])[envs],
         )
         self.prev_done[:] = False
+
+    def drop_last(self, envs) -> None:
+        """Take back the last stored step of each env in ``envs`` (one that ended its episode on
+        a physics error, whose next observation shows a broken world): no transition starts
+        from it, and the step before it, when one of the same episode, becomes the episode's
+        truncated end, bootstrapping from the observation the dropped step acted on."""
+        envs = np.asarray(envs, np.int64).reshape(-1)
+        envs = envs[self.count[envs] > 0]
+        last = envs * self.segment + (self.pos[envs] - 1) % self.segment
+        has_prev = self.count[envs] > 1
+        prev = (envs * self.segment + (self.pos[envs] - 2) % self.segment)[has_prev]
+        ended = self.valid[last[has_prev]]  # the dropped step was a real step of that episode
+        prev = prev[ended & self.valid[prev] & ~self.terminated[prev] & ~self.truncated[prev]]
+        self.truncated[prev] = True
+        self.valid[last] = False
 
     def clear(self) -> None:
         self.pos[:] = 0

@@ -294,6 +294,16 @@ def physics_error(info: dict, i: int) -> str:
     return str(info["physics_error"][i])
 
 
+def store_step(rb: ReplayBuffer, obs_b: dict, actions, reward, terminated, truncated, info: dict) -> None:
+    """Store one vector step. A step that ended its episode on a physics error is taken back
+    (``ReplayBuffer.drop_last``): what it returned shows a broken world, so the episode's last
+    transition is the step before, bootstrapping from the observation the failed step acted on."""
+    rb.add(obs_b, actions, reward, terminated, truncated)
+    errors = [i for i in range(len(terminated)) if physics_error(info, i)] if "physics_error" in info else []
+    if errors:
+        rb.drop_last(errors)
+
+
 def record_physics_error(path: Path, env_steps: int, info: dict, i: int) -> bool:
     """Append env ``i``'s episode that ended on a physics error, from a vector env's batched
     ``info``, to ``path`` as one JSON line that ``scripts/replay_episode.py`` replays:
@@ -726,7 +736,7 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
             with prof.section("env"):
                 next_obs, reward, terminated, truncated, info = envs.step_wait() if can_overlap else envs.step(actions)
             with prof.section("replay_add"):
-                rb.add(obs_b, actions, reward, terminated, truncated)
+                store_step(rb, obs_b, actions, reward, terminated, truncated, info)
                 next_obs_b = with_mask(encoder(next_obs), info, args.env_mask)
 
             # Episode bookkeeping; the step after a done was an autoreset step, not a real one.

@@ -228,6 +228,44 @@ def test_cut_truncates_and_stores_bootstrap_obs():
     assert np.all(np.isclose(d, GAMMA) | np.isclose(d, GAMMA**2))
 
 
+def test_drop_last_ends_the_episode_one_step_early():
+    """A step that ended on a physics error is taken back: nothing starts from it or bootstraps
+    from what it returned; the step before truncates and bootstraps from the dropped step's obs.
+    One env, rewards 1, 2, 3 (the third the error, truncated), then the next episode; n = 3."""
+    buf = ReplayBuffer(32, 1, max_objects=K, max_tokens=L, n_step=3, gamma=0.5)
+    rewards, trunc = [1, 2, 3, 0, 7, 8], [0, 0, 1, 0, 0, 1]
+    for i, (r, tr) in enumerate(zip(rewards, trunc)):
+        obs = _obs(np.array([i + 1]), np.array([0]), np.array([i]), np.array([0]))
+        buf.add(obs, np.array([i]), np.array([r], np.float32), np.array([False]), np.array([bool(tr)]))
+        if i == 2:
+            buf.drop_last([0])
+    buf.add(_obs(np.array([100]), np.array([0]), np.array([9]), np.array([0])), np.array([9]),
+            np.array([0.0]), np.array([False]), np.array([False]))
+    want = {  # start action -> (return, next obs id, discount)
+        0: (1 + 0.5 * 2, 3, 0.25),  # ends at step 1 now, bootstrapping from obs 3 (not obs 4)
+        1: (2, 3, 0.5),
+        4: (7 + 0.5 * 8, 100, 0.25),  # the next episode (truncated at 8) is untouched
+        5: (8, 100, 0.5),
+    }
+    rng = np.random.default_rng(0)
+    seen = set()
+    for _ in range(30):
+        b = buf.sample(16, rng)
+        for a, r, d, nx in zip(b["action"], b["ret"], b["discount"], _frame_id(b["next_obs"]["rgb"])):
+            assert int(a) in want, f"start {a} must not be sampled"
+            wr, wn, wd = want[int(a)]
+            assert r == pytest.approx(wr) and d == pytest.approx(wd) and nx == wn
+            seen.add(int(a))
+    assert seen == set(want)
+    # an error on an episode's first step leaves the episode before it as it was
+    buf2 = ReplayBuffer(32, 1, max_objects=K, max_tokens=L, n_step=1, gamma=0.5)
+    for i, (r, te, tr) in enumerate([(1, 1, 0), (0, 0, 0), (5, 0, 1)]):
+        buf2.add(_obs(np.array([i + 1]), np.array([0]), np.array([i]), np.array([0])), np.array([i]),
+                 np.array([r], np.float32), np.array([bool(te)]), np.array([bool(tr)]))
+    buf2.drop_last([0])
+    assert buf2.truncated.tolist()[:3] == [False, False, True] and buf2.valid.tolist()[:3] == [True, False, False]
+
+
 def test_state_round_trip_and_wraparound():
     rng = np.random.default_rng(2)
     buf = ReplayBuffer(40, 2, max_objects=K, max_tokens=L, n_step=2, gamma=GAMMA)

@@ -357,16 +357,23 @@ def test_bad_arguments_exit_with_a_message(bad, message):
 
 def test_physics_error_episode_is_written_for_replay_episode(tmp_path):
     """train.py's record of an episode cut short by a physics error, taken from a real vector
-    env's batched info, is a line that scripts/replay_episode.py reads and replays."""
+    env's batched info, is a line that scripts/replay_episode.py reads and replays; and
+    train.store_step keeps the replay from learning from the broken world that step returned."""
     import json
 
     import gymnasium as gym
 
     import kitchen_mj
+    from agent.obs import ObsEncoder
+    from agent.replay import ReplayBuffer
+    from kitchen_mj import language
     from kitchen_mj.expert import Expert
     from kitchen_mj.world import OBJECT_IDS
 
     train = _load_train_module()
+    encoder = ObsEncoder()
+    rb = ReplayBuffer(256, 1, max_objects=kitchen_mj.MAX_VISIBLE, max_tokens=language.MAX_TOKENS, n_step=3,
+                      gamma=0.9, num_actions=kitchen_mj.NUM_ACTIONS)
     envs = gym.vector.SyncVectorEnv([lambda: gym.make(kitchen_mj.ENV_ID, split="train", task="place apple in plate")],
                                     autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP)
     try:
@@ -377,22 +384,42 @@ def test_physics_error_episode_is_written_for_replay_episode(tmp_path):
         assert not train.physics_error(info, 0)
         assert not train.record_physics_error(tmp_path / "none.jsonl", 0, info, 0)
         injected = False
+        frames = [obs["rgb"][0].copy()]
         for _ in range(60):
             if obs["subgoals_done"][0] == 1 and not injected:  # the apple is held: break the room
                 lettuce = core.sim.obj_body[OBJECT_IDS["lettuce"]]
                 core.sim.data.qvel[core.sim.vadr[lettuce]] = np.nan
                 injected = True
-            obs, reward, terminated, truncated, info = envs.step(np.array([expert.act()]))
+            obs_b = train.with_mask(encoder(obs), info, True)
+            actions = np.array([expert.act()])
+            obs, reward, terminated, truncated, info = envs.step(actions)
+            train.store_step(rb, obs_b, actions, reward, terminated, truncated, info)
+            frames.append(obs["rgb"][0].copy())
             if terminated[0] or truncated[0]:
                 break
         assert injected and truncated[0] and not terminated[0]
         error = train.physics_error(info, 0)
         assert error
+        err_info = info
+        # the autoreset step and one more, as train.py goes on
+        for _ in range(2):
+            obs_b = train.with_mask(encoder(obs), info, True)
+            obs, reward, terminated, truncated, info = envs.step(actions)
+            train.store_step(rb, obs_b, actions, reward, terminated, truncated, info)
     finally:
         envs.close()
+    # Every sampled transition of the broken episode ends before the failed step: none starts
+    # from the frame it acted on or bootstraps from the one it returned.
+    n = len(frames) - 1  # steps of the episode; frames[n - 1] was acted on by the failed step
+    sample = rb.sample(512, np.random.default_rng(0))
+    starts = [next((k for k, f in enumerate(frames) if np.array_equal(f, x)), None) for x in sample["obs"]["rgb"]]
+    nexts = [next((k for k, f in enumerate(frames) if np.array_equal(f, x)), None) for x in sample["next_obs"]["rgb"]]
+    assert all(k is not None and k < n - 1 for k in starts)
+    assert all(k is not None and k <= n - 1 for k in nexts)
+    assert n - 1 in nexts and not any(np.array_equal(frames[n], x) for x in sample["next_obs"]["rgb"])
 
     path = tmp_path / "physics_errors.jsonl"
-    assert train.record_physics_error(path, 1234, info, 0)
+    assert train.record_physics_error(path, 1234, err_info, 0)
     line = json.loads(path.read_text().splitlines()[0])
     assert line["env_steps"] == 1234 and line["error"] == error
     assert line["record"]["split"] == "train" and len(line["record"]["actions"]) >= 2
