@@ -5,9 +5,9 @@ and the objects' states; it applies one discrete action and says what happened; 
 egocentric rgb frame and the ids of the interactable objects in it from a segmentation render.
 
 Physics only runs when something was let go (place, slice): navigation is kinematic, and a held
-object is carried by a weld to the hand and put at its weld pose after every move (with what lies
-in it, for a plate, pot or pan, kept where it lies in it), so the scene
-stays at rest and the frame is a pure function of the state. That makes a frame cache possible:
+object is carried by a weld to the hand and put at its weld pose after every move (a plate, pot
+or pan with what lies in it, kept where it lies), so the scene stays at rest and the frame is a
+pure function of the state. That makes a frame cache possible:
 frames are keyed by the agent's pose and the sequence of world changes since reset.
 """
 
