@@ -394,6 +394,10 @@ class KitchenSim:
         (an apple on a plate in the pan): what comes along when rid is picked up."""
         found = self._contents_cache.get(rid)
         if found is None:
+            if not (isinstance(rid, (int, np.integer)) and 1 <= rid <= NUM_OBJECTS
+                    and OBJECTS[rid - 1].has(RECEPTACLE)):
+                names = ", ".join(f"{o.id} {o.name}" for o in OBJECTS if o.has(RECEPTACLE))
+                raise ValueError(f"contents: {rid!r} is not the id of a receptacle ({names})")
             seen, todo = set(), [rid]
             while todo:
                 r = todo.pop()

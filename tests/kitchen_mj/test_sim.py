@@ -208,6 +208,12 @@ def test_a_held_pan_carries_a_plate_with_what_is_on_it_and_cannot_go_into_it(sim
     assert not r.ok and r.reason == "cannot place pan in the plate it carries"
 
 
+@pytest.mark.parametrize("bad", [ID["apple"], 0, 99, "pot", True])
+def test_contents_of_what_is_no_receptacle_is_refused_naming_the_receptacles(sim, bad):
+    with pytest.raises(ValueError, match=r"is not the id of a receptacle \(11 plate, 12 pot, 13 pan, 17 sink"):
+        sim.contents(bad)
+
+
 def test_what_a_held_pot_carries_keeps_clear_of_the_kitchen(sim):
     """A knife leans out of the held pot: a move the pot alone could make but that would put the
     knife into a fixture is refused, and at every pose a move reaches, MuJoCo's own collision
