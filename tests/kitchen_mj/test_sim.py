@@ -364,20 +364,37 @@ def test_blocked_move_is_refused_and_reported(sim):
     assert not sim.step(7).ok  # cannot look further down
 
 
-def test_random_actions_keep_the_world_sound():
+@pytest.mark.parametrize("steps,interact", [(10_000, None), (6_000, 0.5)])
+def test_random_actions_keep_the_world_sound(steps, interact):
+    """Random actions (valid 80 % of the time), or random valid actions half of them interactions
+    (so that things go into plates, pots and pans, and those get carried about)."""
     sim = KitchenSim()
     rng = np.random.default_rng(8)
     sim.reset(rng)
     storage = {b for b in sim.sliced_body.values()}
-    for k in range(10_000):
+    carrying, lying = 0, {}
+    for k in range(steps):
         if k % 150 == 0:
             sim.reset(rng)
-            storage = set(sim.sliced_body.values())
+            storage, lying = set(sim.sliced_body.values()), {}
         mask = sim.action_mask()
-        a = int(rng.choice(np.flatnonzero(mask))) if rng.random() < 0.8 else int(rng.integers(NUM_ACTIONS))
+        valid = np.flatnonzero(mask)
+        if interact is None:
+            a = int(rng.choice(valid)) if rng.random() < 0.8 else int(rng.integers(NUM_ACTIONS))
+        else:
+            inter = valid[valid >= world.NUM_NAV]
+            a = int(rng.choice(inter if len(inter) and rng.random() < interact else valid[valid < world.NUM_NAV]))
         r = sim.step(a)
         assert r.ok == mask[a], (world.describe_action(a), r.reason)
         assert not r.physics_error, r.physics_error
+        if r.event and r.event[0] == "pickup":  # what a picked-up receptacle carries keeps its place in it
+            carrying += bool(sim.carried)
+            held_body = sim.obj_body[sim.held]
+            lying = {c: relative_to(sim, sim.obj_body[c], held_body) for c in sim.carried}
+        for c, (pos0, rot0) in lying.items() if sim.held else ():
+            pos, rot = relative_to(sim, sim.obj_body[c], held_body)
+            np.testing.assert_allclose(pos, pos0, atol=1e-9)
+            np.testing.assert_allclose(rot, rot0, atol=1e-9)
         if r.event and r.event[0] == "slice":
             storage.discard(sim.obj_body[r.event[1]])
             storage.add(sim.model.body(OBJECTS[r.event[1] - 1].name).id)
@@ -389,6 +406,8 @@ def test_random_actions_keep_the_world_sound():
                 assert z < -1.5
             else:
                 assert -0.01 <= x <= 5.01 and -0.01 <= y <= 4.01 and z > -0.01, (k, sim.model.body(b).name, d.xpos[b])
+    if interact:
+        assert carrying >= 5, carrying
     sim.close()
 
 
