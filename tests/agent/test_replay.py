@@ -136,6 +136,23 @@ def test_never_crosses_episodes_under_autoreset(n_step, num_envs, capacity, step
         assert b["obs"]["objects"].dtype == np.int64 and b["action"].dtype == np.int64
 
 
+def _check_starts(buf: ReplayBuffer, want: dict) -> None:
+    """Sampling ``buf`` gives exactly the starts in ``want`` (start action -> return, next obs id,
+    discount), each with its return and discount, and its next obs where it bootstraps."""
+    rng = np.random.default_rng(0)
+    seen = set()
+    for _ in range(30):
+        b = buf.sample(16, rng)
+        for a, r, d, nx in zip(b["action"], b["ret"], b["discount"], _frame_id(b["next_obs"]["rgb"])):
+            assert int(a) in want, f"start {a} must not be sampled (ignored step, dropped step or incomplete window)"
+            wr, wn, wd = want[int(a)]
+            assert r == pytest.approx(wr) and d == pytest.approx(wd)
+            if wd > 0:
+                assert nx == wn
+            seen.add(int(a))
+    assert seen == set(want)
+
+
 def test_nstep_returns_by_hand():
     """One env, rewards 1, 2, 3, 4 then terminated; then 5, 6 truncated; n = 3, gamma = 0.5."""
     buf = ReplayBuffer(32, 1, max_objects=K, max_tokens=L, n_step=3, gamma=0.5)
@@ -154,18 +171,7 @@ def test_nstep_returns_by_hand():
         5: (5 + 0.5 * 6, 8, 0.25),  # truncated: bootstrap from the last obs (id 8)
         6: (6, 8, 0.5),
     }
-    rng = np.random.default_rng(0)
-    seen = set()
-    for _ in range(30):
-        b = buf.sample(16, rng)
-        for a, r, d, nx in zip(b["action"], b["ret"], b["discount"], _frame_id(b["next_obs"]["rgb"])):
-            assert int(a) in want, f"start {a} must not be sampled (ignored step or incomplete window)"
-            wr, wn, wd = want[int(a)]
-            assert r == pytest.approx(wr) and d == pytest.approx(wd)
-            if wd > 0:
-                assert nx == wn
-            seen.add(int(a))
-    assert seen == set(want)
+    _check_starts(buf, want)
 
 
 def test_frames_stored_once():
@@ -247,16 +253,7 @@ def test_drop_last_ends_the_episode_one_step_early():
         4: (7 + 0.5 * 8, 100, 0.25),  # the next episode (truncated at 8) is untouched
         5: (8, 100, 0.5),
     }
-    rng = np.random.default_rng(0)
-    seen = set()
-    for _ in range(30):
-        b = buf.sample(16, rng)
-        for a, r, d, nx in zip(b["action"], b["ret"], b["discount"], _frame_id(b["next_obs"]["rgb"])):
-            assert int(a) in want, f"start {a} must not be sampled"
-            wr, wn, wd = want[int(a)]
-            assert r == pytest.approx(wr) and d == pytest.approx(wd) and nx == wn
-            seen.add(int(a))
-    assert seen == set(want)
+    _check_starts(buf, want)
     # an error on an episode's first step leaves the episode before it as it was
     buf2 = ReplayBuffer(32, 1, max_objects=K, max_tokens=L, n_step=1, gamma=0.5)
     for i, (r, te, tr) in enumerate([(1, 1, 0), (0, 0, 0), (5, 0, 1)]):
