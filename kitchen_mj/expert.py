@@ -35,21 +35,24 @@ class Expert:
         cells = self.sim.free_cells()
         self.poses = [Pose(int(i), int(j), h, p) for i, j in cells for h in range(4)
                       for p in range(PITCH_RANGE[0], PITCH_RANGE[1] + 1)]
-        self._graphs: dict = {}  # pose graph per held object: big things need room
+        self._graphs: dict[int, dict] = {}  # pose graph per held object: big things need room
+        self._carrying: tuple = ((), None)  # (world history, graph) while a receptacle held carries something
         self.reset()
 
     def neighbours(self, held: int) -> dict:
-        # what a held plate, pot or pan carries needs room too: its graph holds for this world only
-        key = (held, self.sim.history) if held == self.sim.held and self.sim.carried else held
-        g = self._graphs.get(key)
+        if held == self.sim.held and self.sim.carried:
+            # what a held plate, pot or pan carries needs room too: a graph for this world only
+            if self._carrying[0] != self.sim.history:
+                self._carrying = (self.sim.history, self._graph(held))
+            return self._carrying[1]
+        g = self._graphs.get(held)
         if g is None:
-            if key != held:  # keep one such graph, for the world as it is now
-                for k in [k for k in self._graphs if k != held and isinstance(k, tuple)]:
-                    del self._graphs[k]
-            g = self._graphs[key] = {
-                q: [(a, n) for a in range(NUM_NAV) for n, why in [self.sim.next_pose(q, a, held)] if not why]
-                for q in self.poses}
+            g = self._graphs[held] = self._graph(held)
         return g
+
+    def _graph(self, held: int) -> dict:
+        return {q: [(a, n) for a in range(NUM_NAV) for n, why in [self.sim.next_pose(q, a, held)] if not why]
+                for q in self.poses}
 
     def reset(self):
         self.plan: list[int] = []
