@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 import textwrap
 from pathlib import Path
@@ -150,6 +151,9 @@ def main(argv=None):
     if args.policy == "checkpoint" and not args.checkpoint:
         raise SystemExit("export_video.py: --policy checkpoint needs --checkpoint PATH")
     out = Path(args.out or f"videos/{task.name.replace(' ', '_')}_{args.policy}.mp4")
+    # Ctrl-C (SIGINT) stops the export however it was started: a job started with `&` from a
+    # script inherits SIGINT ignored, and Python then installs no KeyboardInterrupt for it
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     tmp, made = prepare_out(out)
     try:
         summary, label = record(args, task, tmp)
