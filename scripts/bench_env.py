@@ -31,6 +31,7 @@ import gymnasium as gym  # noqa: E402
 import kitchen_mj  # noqa: E402
 from kitchen_mj.sim import KitchenSim  # noqa: E402
 from agent import machine  # noqa: E402
+from agent.interrupt import ctrl_c_interrupts  # noqa: E402
 
 
 def walk(sim: KitchenSim, rng, steps: int):
@@ -160,6 +161,7 @@ def main_vector(args) -> None:
 
 
 def main(argv=None):
+    ctrl_c_interrupts()  # also when started as a `&` job, which inherits SIGINT ignored
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=5000, help="steps per window")
     ap.add_argument("--repeats", type=int, default=3, help="windows; medians are printed")

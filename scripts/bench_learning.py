@@ -35,6 +35,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from agent import machine  # noqa: E402
+from agent.interrupt import ctrl_c_interrupts  # noqa: E402
 from agent.checkpoint import CheckpointWriteError, atomic_write, check_writable  # noqa: E402
 
 TARGETS = {"pickup / seen desc": 0.9, "pickup / unseen desc": 0.85}  # issue #4; the paper: 0.90 / 0.92
@@ -121,6 +122,7 @@ def train_for(cmd: list[str], seconds: float) -> tuple[int, str, float]:
 
 
 def main(argv=None) -> int:
+    ctrl_c_interrupts()  # also when started as a `&` job, which inherits SIGINT ignored
     args = parse_args(argv)
     run_dir = ROOT / args.runs_dir / args.run_name  # train.py runs in ROOT; an absolute --runs-dir stays as given
     if run_dir.exists():

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from agent import machine
+from agent.interrupt import ctrl_c_interrupts
 
 HERE = Path(__file__).resolve().parent
 _spec = importlib.util.spec_from_file_location("train", HERE / "train.py")
@@ -68,6 +69,7 @@ class WindowProfiler(train.Profiler):
 
 
 def main() -> None:
+    ctrl_c_interrupts()  # also when started as a `&` job, which inherits SIGINT ignored
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--steps", type=int, default=4000, help="env steps to run (after learning starts)")
     p.add_argument("--encoder", default="nature", help="nature (the paper's) | small")

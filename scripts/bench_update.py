@@ -40,6 +40,7 @@ import torch
 from torch import nn
 
 from agent import machine
+from agent.interrupt import ctrl_c_interrupts
 from agent.dqn import DoubleDQN, make_adam
 from agent.models import ModelConfig
 from kitchen_mj import language
@@ -97,6 +98,7 @@ def build(opts, text_encoder: str, recurrence: str, amp: bool, null: bool, by_pa
 
 
 def main() -> None:
+    ctrl_c_interrupts()  # also when started as a `&` job, which inherits SIGINT ignored
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--encoder", default="nature", help="nature | small")
     p.add_argument("--model", default="ours", help="Q-network name")

@@ -152,6 +152,7 @@ def main(argv=None):
         ap.error(f"--tags takes tags from {', '.join(sorted(known))}; got {args.tags!r}")
     columns = [c for c in COLUMNS if c[2] in tags]
     from agent.checkpoint import CheckpointError, atomic_write, check_writable
+    from agent.interrupt import ctrl_c_interrupts
     from agent.policy import checkpoint_weights, parse_weights
 
     if args.json:  # before the evaluation, not after it
@@ -173,20 +174,26 @@ def main(argv=None):
     rows += [(p, None, "online") for p in args.policy]
     if not rows:
         ap.error("give at least one --checkpoint or --policy")
+    ctrl_c_interrupts()
     results = {}
     t0 = time.time()
-    for kind, ckpt, w in rows:
-        try:
-            make, label = policy_factory(kind, ckpt, args.seed, args.epsilon, w)
-            if label in results:  # two checkpoints of one model at one step count
-                label += f" [{ckpt}]"
-        except (ValueError, CheckpointError) as e:  # e.g. --weights averaged for a run that kept no average
-            ap.error(str(e))
-        results[label] = {}
-        for col, split, tag in columns:
-            mean, per_task, outcomes = success_rate(make, split, tag, args.episodes, args.seed, args.max_steps)
-            results[label][col] = {"success": mean, "per_task": dict(per_task), "outcomes": outcomes}
-            print(f"  {label}: {col}: {mean:.2f}", file=sys.stderr, flush=True)
+    try:
+        for kind, ckpt, w in rows:
+            try:
+                make, label = policy_factory(kind, ckpt, args.seed, args.epsilon, w)
+                if label in results:  # two checkpoints of one model at one step count
+                    label += f" [{ckpt}]"
+            except (ValueError, CheckpointError) as e:  # e.g. --weights averaged for a run that kept no average
+                ap.error(str(e))
+            results[label] = {}
+            for col, split, tag in columns:
+                mean, per_task, outcomes = success_rate(make, split, tag, args.episodes, args.seed, args.max_steps)
+                results[label][col] = {"success": mean, "per_task": dict(per_task), "outcomes": outcomes}
+                print(f"  {label}: {col}: {mean:.2f}", file=sys.stderr, flush=True)
+    except KeyboardInterrupt:
+        kept = f" ({args.json} is as it was)" if args.json else ""
+        print(f"evaluate.py: interrupted; wrote nothing{kept}", file=sys.stderr)
+        raise SystemExit(130) from None
     cols = [c for c, _, _ in columns]
     print(f"\nTable 3 for kitchen_mj: task success rates ({args.episodes} episodes per task type and "
           f"column, seed {args.seed}, {time.time() - t0:.0f} s)\n")

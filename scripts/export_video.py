@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
 import sys
 import textwrap
 from pathlib import Path
@@ -25,6 +24,7 @@ import imageio.v2 as imageio  # noqa: E402
 import numpy as np  # noqa: E402
 
 from agent.files import temp_beside  # noqa: E402  (no torch)
+from agent.interrupt import ctrl_c_interrupts  # noqa: E402  (no torch)
 from kitchen_mj import tasks as tasks_mod  # noqa: E402
 from kitchen_mj.core import KitchenCore  # noqa: E402
 from kitchen_mj.expert import Expert  # noqa: E402
@@ -151,9 +151,7 @@ def main(argv=None):
     if args.policy == "checkpoint" and not args.checkpoint:
         raise SystemExit("export_video.py: --policy checkpoint needs --checkpoint PATH")
     out = Path(args.out or f"videos/{task.name.replace(' ', '_')}_{args.policy}.mp4")
-    # Ctrl-C (SIGINT) stops the export however it was started: a job started with `&` from a
-    # script inherits SIGINT ignored, and Python then installs no KeyboardInterrupt for it
-    signal.signal(signal.SIGINT, signal.default_int_handler)
+    ctrl_c_interrupts()  # however it was started (a `&` job inherits SIGINT ignored)
     tmp, made = prepare_out(out)
     try:
         summary, label = record(args, task, tmp)

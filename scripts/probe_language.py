@@ -38,6 +38,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from torch.nn import functional as F  # noqa: E402
 
+from agent.interrupt import ctrl_c_interrupts  # noqa: E402
 from agent.models import TEXT_ENCODERS, ModelConfig, build_model  # noqa: E402
 from agent.obs import ObsEncoder, word_dropout  # noqa: E402
 from kitchen_mj import language, world  # noqa: E402
@@ -172,6 +173,7 @@ def read_checkpoint(path: str) -> int:
 
 
 def main(argv=None) -> int:
+    ctrl_c_interrupts()  # also when started as a `&` job, which inherits SIGINT ignored
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--text-encoder", default=",".join(TEXT_ENCODERS),
                    help=f"comma-separated, of: {', '.join(TEXT_ENCODERS)}")

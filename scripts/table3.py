@@ -36,6 +36,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from agent.interrupt import ctrl_c_interrupts  # noqa: E402
 from agent.models import MODEL_NAMES  # noqa: E402
 
 ROW_NAMES = {  # the paper's names for the rows
@@ -203,6 +204,7 @@ def table(rows: list[tuple[str, dict]], args) -> str:
 
 
 def main(argv=None) -> int:
+    ctrl_c_interrupts()  # also when started as a `&` job, which inherits SIGINT ignored
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--models", default=",".join(MODEL_NAMES), help="comma-separated rows to train and evaluate")
     ap.add_argument("--pickup-steps", type=int, required=True, help="env steps of every model's pickup stage")

@@ -59,7 +59,9 @@ def test_export_video_interrupted_midway_keeps_the_previous_video(tmp_path):
     out.write_bytes(b"the previous video")
     proc = subprocess.Popen([sys.executable, "scripts/export_video.py", "--policy", "random", "--episodes", "500",
                              "--task", "pickup apple", "--fps", "30", "--out", str(out)],
-                            cwd=ROOT, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            cwd=ROOT, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            # started as a `&` job of a non-interactive shell is: with SIGINT ignored
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     try:
         # wait until the encoder has written video data somewhere in the folder (or clobbered --out)
         deadline = time.monotonic() + 180

@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -105,6 +106,31 @@ def test_evaluate_refuses_bad_counts_and_an_unwritable_json_before_evaluating(tm
         assert res.returncode == 2 and says in res.stderr, (extra, res.stderr[-1500:])
         assert "pickup /" not in res.stderr  # refused before any column was evaluated
     assert (tmp_path / "kept.json").read_text() == "{}" and sorted(p.name for p in tmp_path.iterdir()) == ["kept.json"]
+
+
+def _ignore_sigint():  # as a `&` job of a non-interactive shell starts: SIGINT ignored, inherited
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def test_evaluate_stops_on_ctrl_c_even_when_started_with_sigint_ignored(tmp_path):
+    out_json = tmp_path / "res.json"
+    out_json.write_text("the previous results")
+    proc = subprocess.Popen([sys.executable, "scripts/evaluate.py", "--policy", "random", "--episodes", "1",
+                             "--max-steps", "100", "--json", str(out_json)], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, preexec_fn=_ignore_sigint)
+    try:
+        first = proc.stderr.readline()  # the first of six columns is done: midway through the evaluation
+        assert first.startswith("  random") and ": seen tasks / seen desc: " in first, first + proc.stderr.read()[-3000:]
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, stderr[-3000:]
+    assert "Traceback" not in stderr and f"interrupted; wrote nothing ({out_json} is as it was)" in stderr, stderr
+    assert "Table 3" not in stdout
+    assert out_json.read_text() == "the previous results" and [p.name for p in tmp_path.iterdir()] == ["res.json"]
 
 
 def _checkpoint(tmp_path, average_horizon: int) -> tuple[Path, "DoubleDQN"]:
