@@ -117,8 +117,9 @@ def train_for(cmd: list[str], seconds: float) -> tuple[int, str, float]:
             else:
                 status = proc.wait()
             return status, how, time.monotonic() - start
-        except KeyboardInterrupt:  # reaches the child too (one process group): it saves and exits
-            how = "Ctrl-C"
+        except KeyboardInterrupt:  # passed on: train.py saves and exits (a copy of a Ctrl-C that
+            how = "Ctrl-C"           # reached it too, within a second, it takes for the same one)
+            proc.send_signal(signal.SIGINT)
 
 
 def main(argv=None) -> int:

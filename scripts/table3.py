@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -96,9 +97,11 @@ def averaging(train_args: list[str]) -> bool:
 
 
 def run_to_the_end(cmd: list[str]) -> tuple[int, bool]:
-    """Run a training process to its end: (exit status, whether Ctrl-C came). Ctrl-C reaches the
-    child too (one process group), and train.py then saves before it exits, so this keeps waiting
-    instead of killing it the way ``subprocess.run`` would."""
+    """Run a training process to its end: (exit status, whether Ctrl-C came). On Ctrl-C (or a
+    ``kill -INT`` of this process alone) this passes the SIGINT on to train.py, which saves
+    before it exits, and keeps waiting instead of killing it the way ``subprocess.run`` would.
+    (A Ctrl-C at the terminal reaches train.py as well; it takes the copy that follows within a
+    second for the same Ctrl-C.)"""
     proc = subprocess.Popen(cmd, cwd=ROOT)
     interrupted = False
     while True:
@@ -106,6 +109,7 @@ def run_to_the_end(cmd: list[str]) -> tuple[int, bool]:
             return proc.wait(), interrupted
         except KeyboardInterrupt:
             interrupted = True
+            proc.send_signal(signal.SIGINT)
 
 
 def trained_state(ckpt: Path) -> tuple[dict, list[dict]]:

@@ -61,6 +61,8 @@ from agent.replay import ReplayBuffer  # noqa: E402
 
 ENV_ID = "kitchen_mj/Kitchen-v0"
 STAGES = ("pickup", "place_slice")
+# seconds after a Ctrl-C within which another SIGINT is taken for a copy of it, not a second Ctrl-C
+SIGINT_COPY_S = 1.0
 
 
 @dataclass
@@ -585,12 +587,17 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
 
     logger = Logger(run_dir, args, resume_step=counters["env_steps"] if checkpoint is not None else None)
     interrupted = False
+    first_sigint = 0.0
 
     def on_sigint(signum, frame):
-        nonlocal interrupted
-        if interrupted:  # a second Ctrl-C: stop now
-            raise KeyboardInterrupt
-        interrupted = True
+        nonlocal interrupted, first_sigint
+        if interrupted:
+            # a second Ctrl-C stops at once; a copy of the first (a Ctrl-C reaches table3.py or
+            # bench_learning.py and this run together, and the parent passes it on) does not
+            if time.monotonic() - first_sigint > SIGINT_COPY_S:
+                raise KeyboardInterrupt
+            return
+        interrupted, first_sigint = True, time.monotonic()
         print("\nCtrl-C: saving a checkpoint, then exiting (Ctrl-C again to abort)", file=sys.stderr)
 
     old_handler = signal.signal(signal.SIGINT, on_sigint)
@@ -824,6 +831,8 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
         updater.close()
     problem = save(obs_b)
     logger.close()
+    if interrupted:  # a copy of the Ctrl-C still on its way is not taken for a second one by the caller
+        time.sleep(max(0.0, first_sigint + SIGINT_COPY_S - time.monotonic()))
     signal.signal(signal.SIGINT, old_handler)
     if problem:  # after the logs are closed; __main__ prints it and exits with status 1
         raise CheckpointWriteError(f"the final save of run {args.run_name!r} failed: {problem}")

@@ -180,12 +180,16 @@ def test_sigint_saves_before_exit(tmp_path):
             time.sleep(0.5)
         assert proc.poll() is None, proc.communicate()[1][-3000:]
         proc.send_signal(signal.SIGINT)
+        # a copy of the same Ctrl-C, as table3.py passes on one that reached train.py too: still a save
+        time.sleep(0.2)
+        proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 130, err[-3000:]
     assert out.startswith("interrupted: run=sig") or "interrupted: run=sig" in out
+    assert err.count("Ctrl-C: saving a checkpoint") == 1 and "Traceback" not in err, err[-3000:]
     c = _counters(tmp_path / "sig" / "checkpoint.pt")
     assert c["env_steps"] > 0 and c["stage"] == 0
     assert not (tmp_path / "sig" / "replay.npz").exists()
