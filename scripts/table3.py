@@ -329,4 +329,9 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    try:
+        sys.exit(main())
+    except KeyboardInterrupt:  # outside a training (which saves, above): an evaluation, kept only when done
+        print("table3: interrupted; the runs trained so far and the evaluations finished are kept, an evaluation "
+              "cut short is not. Rerun the same command to continue.", file=sys.stderr)
+        sys.exit(130)

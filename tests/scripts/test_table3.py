@@ -86,6 +86,36 @@ def test_table3_passes_ctrl_c_on_to_the_training_which_saves(tmp_path):
     assert c["stage"] == 0 and 0 < c["env_steps"] < 1000000
 
 
+def test_table3_interrupted_while_evaluating_keeps_the_run_and_no_part_of_the_evaluation(tmp_path):
+    import signal
+    import time
+
+    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
+    cmd = [sys.executable, "scripts/table3.py", "--runs-dir", str(tmp_path), "--prefix", "t", "--models", "ours",
+           "--pickup-steps", "60", "--place-slice-steps", "60", "--episodes", "20", "--weights", "online",
+           *[f"--train-arg={a}" for a in TINY]]
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    try:
+        for line in proc.stdout:
+            if "scripts/evaluate.py" in line:  # the training is done and its evaluation has started
+                break
+        time.sleep(3.0)
+        assert proc.poll() is None, proc.communicate()[1][-3000:]
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130 and "Traceback" not in err, err[-3000:]
+    assert "table3: interrupted; the runs trained so far" in err, err[-3000:]
+    run = tmp_path / "t_ours"
+    assert (run / "checkpoint.pt").is_file()
+    assert not [p.name for p in run.iterdir() if p.name.startswith("table3_eval")]  # nothing half-done kept
+    assert not (tmp_path / "t_table3.md").exists()
+
+
 def test_table3_results_folder_keeps_rows_whose_runs_are_gone(tmp_path):
     import json
     import shutil
