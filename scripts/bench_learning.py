@@ -35,8 +35,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from agent import machine  # noqa: E402
-from agent.interrupt import ctrl_c_interrupts  # noqa: E402
 from agent.checkpoint import CheckpointWriteError, atomic_write, check_writable  # noqa: E402
+from agent.interrupt import ctrl_c_interrupts  # noqa: E402
 
 TARGETS = {"pickup / seen desc": 0.9, "pickup / unseen desc": 0.85}  # issue #4; the paper: 0.90 / 0.92
 NAMES = {"pickup / seen desc": "training desc", "pickup / unseen desc": "held-out desc"}
