@@ -3,16 +3,15 @@ or by the wall-clock budget, then evaluate.py on its checkpoint."""
 
 import json
 import os
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 import torch
 
 from agent import machine
+from sigint_helpers import interrupt_once_training, start_ignoring_sigint  # tests/scripts
 
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / "scripts" / "bench_learning.py"
@@ -76,25 +75,10 @@ def test_ctrl_c_on_the_benchmark_stops_the_training_with_a_save_and_evaluates_it
     # started as a `&` job of a script is (SIGINT ignored), and signalled alone, as `kill -INT <pid>`
     out = tmp_path / "c.json"
     env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
-    proc = subprocess.Popen([sys.executable, str(SCRIPT), "--minutes", "10", "--pickup-steps", "1000000",
-                             "--runs-dir", str(tmp_path), "--run-name", "c", "--json", str(out),
-                             "--train-arg=--log-every=20", *TINY], cwd=ROOT, env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
-    metrics = tmp_path / "c" / "metrics.csv"
-    try:
-        deadline = time.time() + 120
-        while time.time() < deadline and proc.poll() is None:
-            if metrics.exists() and len(metrics.read_text().splitlines()) > 5:  # training, its handler set
-                break
-            time.sleep(0.5)
-        assert proc.poll() is None, proc.communicate()[1][-3000:]
-        proc.send_signal(signal.SIGINT)
-        stdout, stderr = proc.communicate(timeout=300)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+    proc = start_ignoring_sigint([sys.executable, str(SCRIPT), "--minutes", "10", "--pickup-steps", "1000000",
+                                  "--runs-dir", str(tmp_path), "--run-name", "c", "--json", str(out),
+                                  "--train-arg=--log-every=20", *TINY], cwd=ROOT, env=env)
+    stdout, stderr = interrupt_once_training(proc, tmp_path / "c" / "metrics.csv", timeout=300)
     assert proc.returncode == 0, stderr[-3000:]
     assert stderr.count("Ctrl-C: saving a checkpoint") == 1, stderr[-3000:]
     report = json.loads(out.read_text())

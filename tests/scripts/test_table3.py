@@ -57,28 +57,13 @@ def test_table3_trains_evaluates_and_resumes(tmp_path):
 
 def test_table3_passes_ctrl_c_on_to_the_training_which_saves(tmp_path):
     # started as a `&` job of a script is (SIGINT ignored), and signalled alone, as `kill -INT <pid>`
-    import signal
-    import time
+    from sigint_helpers import interrupt_once_training, start_ignoring_sigint
 
     env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
     cmd = [sys.executable, "scripts/table3.py", "--runs-dir", str(tmp_path), "--prefix", "t", "--models", "ours",
            "--pickup-steps", "1000000", "--place-slice-steps", "60", *[f"--train-arg={a}" for a in TINY]]
-    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
-    metrics = tmp_path / "t_ours" / "metrics.csv"
-    try:
-        deadline = time.time() + 120
-        while time.time() < deadline and proc.poll() is None:
-            if metrics.exists() and len(metrics.read_text().splitlines()) > 5:  # training, its handler set
-                break
-            time.sleep(0.5)
-        assert proc.poll() is None, proc.communicate()[1][-3000:]
-        proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=90)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+    proc = start_ignoring_sigint(cmd, cwd=ROOT, env=env)
+    out, err = interrupt_once_training(proc, tmp_path / "t_ours" / "metrics.csv", timeout=90)
     assert proc.returncode == 130, out[-3000:] + err[-3000:]
     assert "interrupted: run=t_ours" in out and "table3: interrupted while training ours" in err, out + err
     assert "Traceback" not in err, err[-3000:]
