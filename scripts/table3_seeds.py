@@ -3,6 +3,7 @@ seeds, as the mean and the standard error across seeds of every column, per mode
 
     python scripts/table3_seeds.py docs/table3                      # every prefix in the folder
     python scripts/table3_seeds.py docs/table3 --prefixes t3,t3s2 --out runs/table3_seeds.md
+    python scripts/table3_seeds.py docs/table3 --against ours       # and every row's gap to (c)
 
 A kept row is ``DIR/<prefix>_<model>.json`` (online weights) or ``..._averaged.json``; a prefix
 is one table3.py command, so one training seed. Rows are pooled only when they were trained and
@@ -11,6 +12,12 @@ seed, and the same evaluation settings; anything else is refused with the files 
 settings that differ. Two rows of one model, weights and seed are refused as well. The standard
 error is the sample standard deviation across seeds over the square root of their number (none
 with one seed); it does not include the evaluation's own noise (10 episodes per task type).
+
+``--against MODEL`` adds a second table: for every other row of the same weights, the difference
+of its column means from MODEL's and that difference in units of its standard error, the root of
+the sum of the two rows' squared standard errors (the seeds treated as independent draws; none
+when either row has a single seed or both standard errors are zero). With two or three seeds
+that standard error is itself rough, so the ratio is a guide, not a test.
 """
 
 from __future__ import annotations
@@ -172,18 +179,59 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def gaps(rows: list[dict], against: str) -> list[dict]:
+    """Per (model, weights) other than ``against``: per column the difference of the means from
+    ``against``'s row of the same weights, and that difference over its standard error (or None)."""
+    entries = pooled(rows)
+    reference = {e["weights"]: e for e in entries if e["model"] == against}
+    out = []
+    for entry in entries:
+        ref = reference.get(entry["weights"])
+        if entry["model"] == against or ref is None:
+            continue
+        columns = {}
+        for c in COLUMNS:
+            (m, se), (m0, se0) = entry["columns"][c], ref["columns"][c]
+            se_diff = math.hypot(se, se0) if se is not None and se0 is not None else None
+            columns[c] = (m - m0, (m - m0) / se_diff if se_diff else None)
+        out.append({"model": entry["model"], "weights": entry["weights"], "seeds": entry["seeds"],
+                    "against_seeds": ref["seeds"], "columns": columns})
+    return out
+
+
+def _signed(x: float, digits: int) -> str:
+    """``x`` with its sign, as printed to ``digits`` places; one that rounds to zero is +0 (never -0.00)."""
+    return f"{(x if round(x, digits) != 0 else 0.0):+.{digits}f}"
+
+
+def gaps_table(rows: list[dict], against: str) -> str:
+    lines = [f"Against {ROW_NAMES[against]}, the same weights: the row's mean minus its mean and, in brackets, that "
+             "difference over its standard error (the root of the two rows' squared standard errors; none with "
+             "a single seed)", "",
+             f"| model | weights | seeds (against) | " + " | ".join(COLUMNS) + " |", "|---|---|---|" + "---|" * len(COLUMNS)]
+    for entry in gaps(rows, against):
+        cells = [f"{_signed(d, 2)}" + (f" ({_signed(r, 1)})" if r is not None else "") for d, r in entry["columns"].values()]
+        lines.append(f"| {ROW_NAMES[entry['model']]} | {entry['weights']} | {','.join(map(str, entry['seeds']))} "
+                     f"({','.join(map(str, entry['against_seeds']))}) | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("results", help="the folder of table3.py --results (e.g. docs/table3)")
     ap.add_argument("--prefixes", default=None,
                     help="comma-separated table3.py prefixes to pool, one per seed (default: every prefix there)")
     ap.add_argument("--out", default=None, help="also write the table to this file")
+    ap.add_argument("--against", default=None, metavar="MODEL",
+                    help=f"also print every row's gap to this model's, in standard errors (one of {', '.join(MODEL_NAMES)})")
     args = ap.parse_args(argv)
     prefixes = None
     if args.prefixes is not None:
         prefixes = [p.strip() for p in args.prefixes.split(",") if p.strip()]
         if not prefixes:
             ap.error(f"--prefixes takes a comma-separated list of table3.py prefixes; got {args.prefixes!r}")
+    if args.against is not None and args.against not in MODEL_NAMES:
+        ap.error(f"--against takes one model, one of {', '.join(MODEL_NAMES)}; got {args.against!r}")
     out = Path(args.out) if args.out else None
     problem = check_out(out) if out is not None else None
     if problem:
@@ -192,10 +240,15 @@ def main(argv=None) -> int:
     try:
         rows = find_rows(Path(args.results), prefixes)
         check_poolable(rows)
+        if args.against is not None and not any(r["model"] == args.against for r in rows):
+            raise SeedsError(f"--against {args.against}: no rows of that model among "
+                             f"{', '.join(sorted({r['model'] for r in rows}))}")
     except SeedsError as exc:
         print(f"table3_seeds.py: {exc}", file=sys.stderr)
         return 2
     text = table(rows)
+    if args.against is not None:
+        text += "\n" + gaps_table(rows, args.against)
     if out is not None:
         try:
             write_atomic(out, text)

@@ -5,6 +5,7 @@ with the files and the settings that differ."""
 import json
 import math
 import shutil
+import statistics
 import subprocess
 import sys
 from pathlib import Path
@@ -93,3 +94,35 @@ def test_refuses_rows_trained_differently_twice_the_same_seed_and_foreign_files(
     assert out.returncode == 2 and "no rows kept by table3.py --results" in out.stderr
     out = seeds(ROWS, "--prefixes", "t3,nope")
     assert out.returncode == 2 and "no rows with the prefix nope" in out.stderr
+
+
+def test_against_prints_each_rows_gap_to_the_reference_in_standard_errors():
+    out = seeds(ROWS, "--prefixes", "t3,t3s2,t3s3", "--against", "ours")
+    assert out.returncode == 0, out.stderr
+    gaps = out.stdout.split("Against (c) ours")[1]
+    assert "| (c) ours" not in gaps  # the reference has no row of its own
+    cells = table_row(gaps, "(b) full Q_int, cross-modal attention", "averaged")
+    assert cells[2] == "1,2,3 (1,2,3)"
+    for i, column in enumerate(["seen tasks / seen desc", "seen tasks / unseen desc", "unseen tasks obj-obj",
+                                "unseen tasks task-obj", "pickup / seen desc", "pickup / unseen desc"]):
+        b = [success(f"{p}_full_averaged.json", column) for p in ("t3", "t3s2", "t3s3")]
+        c = [success(f"{p}_ours_averaged.json", column) for p in ("t3", "t3s2", "t3s3")]
+        diff = sum(b) / 3 - sum(c) / 3
+        se = math.sqrt(statistics.variance(b) / 3 + statistics.variance(c) / 3)
+        d, r = cells[3 + i].split(" ")
+        assert math.isclose(float(d), diff, abs_tol=0.005), (column, cells)
+        assert math.isclose(float(r.strip("()")), diff / se, abs_tol=0.05), (column, cells)
+    # one seed each: the differences alone, with no ratio
+    one = seeds(ROWS, "--prefixes", "t3", "--against", "rnn")
+    row = table_row(one.stdout.split("Against RNN baseline")[1], "(c) ours: additive, cross-modal attention", "online")
+    assert row[2] == "1 (1)" and "(" not in " ".join(row[3:])
+    assert float(row[3]) == round(success("t3_ours.json") - success("t3_rnn.json"), 2)
+
+
+def test_against_refuses_an_unknown_model_and_one_without_rows(tmp_path):
+    out = seeds(ROWS, "--against", "best")
+    assert out.returncode == 2 and "--against takes one model, one of ours, no_cross_modal" in out.stderr
+    shutil.copy(ROWS / "t3_ours.json", tmp_path / "t3_ours.json")
+    out = seeds(tmp_path, "--against", "rnn")
+    assert out.returncode == 2 and out.stdout == ""
+    assert "--against rnn: no rows of that model among ours" in out.stderr, out.stderr
