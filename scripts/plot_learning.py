@@ -1,12 +1,22 @@
 """Plot learning curves from runs' metrics.csv: training success rate and the greedy evaluations.
 
     python scripts/plot_learning.py docs/learning_pickup.png runs/A/metrics.csv [runs/B/metrics.csv ...] \
-        [--labels "A,B"] [--x minutes] [--title TEXT]
+        [--labels "A,B"] [--x minutes] [--last-stage] [--title TEXT]
 
 One colour per run; a solid line for the training episodes (last 100, epsilon-greedy), markers
 for each evaluated split, hollow ones for the averaged weights (train.py's --average-horizon).
 ``--x minutes`` puts wall-clock minutes since the run's first logged row on the x axis instead
 of env steps.
+
+``--last-stage`` draws each run's last curriculum stage alone, from its start: a run of
+``--curriculum pickup,place_slice`` from the step its place/slice stage began, one of
+``--curriculum place_slice`` from step 0, so a pre-trained run and one from scratch line up (the
+paper's Fig. 4). The start is the env step of the stage's ``charts/stage_start`` row, which
+train.py logs where a stage begins; a run older than that row has it estimated as its last
+``charts/stage`` row of an earlier stage, which is exact only where the earlier stage's budget
+ended on train.py's log interval (1,000 env steps by default). The training curve is then the
+success of the stage's own last 100 episodes (from ``charts/success``), so the earlier stage's
+episodes do not leak into it.
 """
 
 from __future__ import annotations
@@ -17,7 +27,7 @@ import io
 import math
 import os
 import sys
-from collections import defaultdict
+from collections import defaultdict, deque
 from pathlib import Path
 
 import matplotlib
@@ -112,6 +122,30 @@ def parse_row(fields: list[str] | None, why: str, header: list[str], index: dict
     return step_num, tag, numbers[0], numbers[1]
 
 
+def last_stage(series: dict, first: float, path) -> tuple[dict, float]:
+    """``series`` cut to the run's last curriculum stage, with steps counted from its start, and the
+    wall time of that start; the training curve ``charts/success_rate`` rebuilt from the stage's
+    own episodes (``charts/success``, the success of the last 100)."""
+    stages = series.get("charts/stage")
+    if not stages:
+        raise SystemExit(f"{path}: has no charts/stage rows, so --last-stage cannot tell where its last stage "
+                         "began (train.py logs them with the speed, every --log-every env steps)")
+    last = max(v for _, v, _ in stages)
+    marked = [(step, t) for step, v, t in series.get("charts/stage_start", ()) if v == last]
+    earlier = marked or [(step, t) for step, v, t in stages if v < last]
+    start, start_t = max(earlier) if earlier else (0, first)
+    cut = {tag: [(step - start, v, t) for step, v, t in rows if step > start or not earlier]
+           for tag, rows in series.items()}
+    episodes = cut.get("charts/success", [])
+    window: deque = deque(maxlen=100)
+    rebuilt = []
+    for step, v, t in episodes:
+        window.append(v)
+        rebuilt.append((step, sum(window) / len(window), t))
+    cut["charts/success_rate"] = rebuilt
+    return {tag: rows for tag, rows in cut.items() if rows}, start_t
+
+
 def prepare_out(out: str) -> tuple[Path, str]:
     """Check the picture to write before reading any input: a format matplotlib writes, in an
     existing folder that takes files. Returns the temporary file it is drawn to, in that folder (then
@@ -144,6 +178,8 @@ def main(argv=None) -> None:
     p.add_argument("csvs", nargs="+", help="metrics.csv files of train.py runs")
     p.add_argument("--labels", default="", help="comma-separated run labels (default: the run folders' names)")
     p.add_argument("--x", default="steps", choices=("steps", "minutes"), help="x axis: env steps or wall minutes")
+    p.add_argument("--last-stage", action="store_true",
+                   help="only each run's last curriculum stage, with steps (or minutes) counted from its start")
     p.add_argument("--title", default="", help="figure title")
     args = p.parse_args(argv)
     labels = [s.strip() for s in args.labels.split(",")] if args.labels else [Path(c).parent.name for c in args.csvs]
@@ -167,6 +203,8 @@ def draw(args, labels: list[str], picture: Path, fmt: str) -> list[str]:
     drawn: list[str] = []
     for k, (path, label) in enumerate(zip(args.csvs, labels)):
         series, first = read_series(path)
+        if args.last_stage:
+            series, first = last_stage(series, first, path)
         colour = colours[k % len(colours)]
 
         def xs(rows):
@@ -187,7 +225,8 @@ def draw(args, labels: list[str], picture: Path, fmt: str) -> list[str]:
                 ax.plot(xs(rows), [r[1] for r in rows], color=colour, ls=LINESTYLES[j % len(LINESTYLES)],
                         marker=MARKERS[j % len(MARKERS)], mfc=fill, ms=4, lw=0.9, label=name)
                 drawn.append(name)
-    ax.set_xlabel("wall-clock minutes" if args.x == "minutes" else "env steps")
+    ax.set_xlabel(("wall-clock minutes" if args.x == "minutes" else "env steps")
+                  + (" since the last stage began" if args.last_stage else ""))
     ax.set_ylabel("success rate")
     ax.set_ylim(0, 1.02)
     ax.grid(alpha=0.3)

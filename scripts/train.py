@@ -678,6 +678,8 @@ def main(args: Args, given: set[str] = frozenset(), profiler: Profiler | None = 
         training = not stage_done()  # False: only the finished stage's evaluation is left
         eval_envs: dict[str, gym.Env] = {}
         if training:
+            if counters["stage_steps"] == 0:  # where this stage's rows begin, for plot_learning.py --last-stage
+                logger.scalar("charts/stage_start", counters["stage"], counters["env_steps"])
             counters["stage_evaluated"] = False
             envs = make_envs(args, "train", stage)
             obs, info = envs.reset(seed=int(rng.integers(2**31 - 1)))

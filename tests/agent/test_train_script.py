@@ -69,7 +69,7 @@ def test_help_lists_every_field():
 def test_train_curriculum_then_resume(tmp_path):
     runs = str(tmp_path)
     first = _run(["--run-name", "tiny", "--runs-dir", runs, "--num-envs", "2", "--vector", "async",
-                  "--curriculum", "pickup,place_slice", "--pickup-steps", "120", "--place-slice-steps", "60",
+                  "--curriculum", "pickup,place_slice", "--pickup-steps", "130", "--place-slice-steps", "60",
                   "--save-every", "100", "--n-step", "2", "--text-encoder", "bigru", "--average-horizon", "8", *TINY])
     run = tmp_path / "tiny"
     assert (run / "checkpoint.pt").is_file() and (run / "checkpoint.pt.prev").is_file()
@@ -90,6 +90,23 @@ def test_train_curriculum_then_resume(tmp_path):
     learner = torch.load(run / "checkpoint.pt", map_location="cpu", weights_only=True)["learner"]
     assert set(learner["averaged"]) == set(learner["online"])  # --average-horizon: the average is saved
     assert re.search(r"^done: run=tiny env_steps=\d+", first.stdout, re.M), first.stdout
+    # Each stage's start is marked at its first env step; plot_learning.py --last-stage cuts the
+    # run there: the pickup stage's rows and its closing evaluation stay out.
+    starts = [(int(r["step"]), float(r["value"])) for r in rows if r["tag"] == "charts/stage_start"]
+    switch = c1["env_steps"] - c1["stage_steps"]
+    assert starts == [(0, 0.0), (switch, 1.0)], starts
+    pickup_evals = [int(r["step"]) for r in rows if r["tag"] == "eval/train/success_rate"]
+    assert switch in pickup_evals  # the pickup stage's own evaluation, at the switch
+    sys.path.insert(0, str(ROOT / "scripts"))
+    from plot_learning import last_stage, read_series
+    series, first_t = read_series(run / "metrics.csv")
+    cut, _ = last_stage(series, first_t, run / "metrics.csv")
+    assert "eval/train/success_rate" not in cut and "eval/obj_obj/success_rate" in cut
+    assert {v for _, v, _ in cut["charts/stage"]} == {1.0}
+    later = [(int(r["step"]), float(r["value"])) for r in rows if r["tag"] == "charts/success" and int(r["step"]) > switch]
+    assert later and [(s, v) for s, v, _ in cut["charts/success"]] == [(s - switch, v) for s, v in later]
+    ends = [v for _, v, _ in cut["charts/success_rate"]]
+    assert ends[-1] == pytest.approx(np.mean([v for _, v in later][-100:]))
 
     # Resuming with another network is refused, naming the file and the field; nothing is lost.
     wrong = subprocess.run([sys.executable, str(SCRIPT), "--run-name", "tiny", "--runs-dir", runs, "--resume",
