@@ -230,7 +230,7 @@ def draw(args, labels: list[str], picture: Path, fmt: str) -> list[str]:
     ax.set_ylabel("success rate")
     ax.set_ylim(0, 1.02)
     ax.grid(alpha=0.3)
-    if len(drawn) > 6:  # a long legend goes beside the axes, where it hides no curve
+    if len(drawn) > 4:  # a long legend goes beside the axes, where it hides no curve
         fig.set_size_inches(10.5, 4.2)
         ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     else:
