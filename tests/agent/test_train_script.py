@@ -10,7 +10,6 @@ import re
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +18,7 @@ import torch
 
 from agent import machine
 from agent.dqn import resolve_amp_bf16
+from sigint_helpers import interrupt_once_training  # tests/
 
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / "scripts" / "train.py"
@@ -189,21 +189,9 @@ def test_sigint_saves_before_exit(tmp_path):
     proc = subprocess.Popen([sys.executable, str(SCRIPT), *args], cwd=ROOT, env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     metrics = tmp_path / "sig" / "metrics.csv"
-    try:
-        deadline = time.time() + 90
-        while time.time() < deadline and proc.poll() is None:
-            if metrics.exists() and len(metrics.read_text().splitlines()) > 5:
-                break
-            time.sleep(0.5)
-        assert proc.poll() is None, proc.communicate()[1][-3000:]
-        proc.send_signal(signal.SIGINT)
-        # a copy of the same Ctrl-C, as table3.py passes on one that reached train.py too: still a save
-        time.sleep(0.2)
-        proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+    # the second SIGINT is a copy of the same Ctrl-C, as table3.py passes on one that reached
+    # train.py too: still one save
+    out, err = interrupt_once_training(proc, metrics, timeout=60, again_after=0.2)
     assert proc.returncode == 130, err[-3000:]
     assert out.startswith("interrupted: run=sig") or "interrupted: run=sig" in out
     assert err.count("Ctrl-C: saving a checkpoint") == 1 and "Traceback" not in err, err[-3000:]

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from agent import machine
-from sigint_helpers import interrupt_once_training, start_ignoring_sigint  # tests/scripts
+from sigint_helpers import interrupt_once_training, start_ignoring_sigint  # tests/
 
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / "scripts" / "bench_learning.py"
