@@ -12,12 +12,16 @@ Models (``ModelConfig.name``):
 * ``"full"``: as ``"ours"`` but with the atomic Q_int^full (Eq. 6) (ablation (b)).
 * ``"rnn"``, ``"gated_attention"``: the baselines (a fixed instruction encoding).
 
-Every model's ``forward(rgb, tokens, objects, subgoals_done, text=None, features=None)``
-returns a ``ModelOutput``; ``text`` is an optional ``TextEncoding`` of ``tokens`` from the
-model's own ``text`` module (the Double-DQN update encodes an instruction batch once for
-s and s'), and ``features`` an optional ``model.image_features(rgb)`` (then ``rgb`` is not
-read), so that the update can run the CNN and the heads separately. Q-values of interactions on objects absent from ``objects`` are
-set to ``MASKED_Q``. Instructions are 0-padded at the end (``PAD = 0``).
+Every model's ``forward(rgb, tokens, objects, subgoals_done, text=None, features=None,
+instr_index=None)`` returns a ``ModelOutput``; ``text`` is an optional ``TextEncoding`` of
+``tokens`` from the model's own ``text`` module, ``features`` an optional
+``model.image_features(rgb)`` (then ``rgb`` is not read: a frozen encoder's features come from
+the replay), and ``instr_index`` the row of ``tokens`` that holds each sample's instruction, so
+that a batch can carry each distinct instruction once. The same pass is also offered in two
+phases, ``instruction_tables`` (per distinct instruction and subgoal count) and ``q_values``
+(per sample), which the Double-DQN update calls apart (``_TwoPhase``). Q-values of interactions
+on objects absent from ``objects`` are set to ``MASKED_Q``. Instructions are 0-padded at the end
+(``PAD = 0``); the ids in ``objects`` are 0-padded too.
 """
 
 from __future__ import annotations
@@ -261,14 +265,75 @@ class _EObsFeatures:
         """e_obs (B, cnn_features) float32; ``lowp``: low-precision encoder weights (``ConvEncoder.lowp_weights``)."""
         return self.encoder(rgb) if lowp is None else self.encoder.forward_lowp(rgb, lowp)
 
+    def perception_parameters(self) -> list[nn.Parameter]:
+        """The parameters that ``image_features`` reads: what a frozen, pretrained encoder fixes."""
+        return list(self.encoder.parameters())
 
-class AttentionQNet(_EObsFeatures, nn.Module):
+    def feature_shape(self) -> tuple[int, ...]:
+        """Shape of one frame's ``image_features``."""
+        return (self.cfg.cnn_features,)
+
+
+class _TwoPhase:
+    """The forward pass in two phases, so that work that depends on fewer inputs than a sample is
+    done once (``DoubleDQN.loss``):
+
+    * ``instruction_tables(tokens)``: everything that depends only on an instruction and on the
+      number of subgoals done, for each distinct instruction row u and each subgoal count s of
+      ``0..max_subgoals`` (the text subgoal t_sg of Eq. 1-2 is a function of (u, s) alone, and
+      so are the cross-modal query and the additive object score f_int^o of Eq. 7);
+    * ``q_values(tables, features, objects, subgoals_done, instr_index)``: the per-sample rest,
+      for samples whose instruction is row ``instr_index[b]`` of the tables.
+
+    ``forward`` is the two run back to back with one instruction row per sample; a batch that
+    repeats instructions (a replay batch holds a few dozen distinct ones, and s and s' of a
+    transition share one) can encode each once and index it.
+    """
+
+    def forward(self, rgb, tokens, objects, subgoals_done, text: TextEncoding | None = None,
+                features: torch.Tensor | None = None, instr_index: torch.Tensor | None = None) -> ModelOutput:
+        """Q-values of a batch. ``text``: this model's encoding of ``tokens``, if already computed;
+        ``features``: ``image_features(rgb)``, if already computed (``rgb`` is then not read);
+        ``instr_index`` (B,): the row of ``tokens`` that is each sample's instruction (default: row
+        b for sample b)."""
+        tables = self.instruction_tables(tokens, text)
+        e = self.image_features(rgb) if features is None else features
+        if instr_index is None:
+            instr_index = torch.arange(objects.shape[0], device=objects.device)
+        return self.q_values(tables, e, objects, subgoals_done, instr_index)
+
+    def _subgoal_index(self, subgoals_done: torch.Tensor) -> torch.Tensor:
+        return subgoals_done.long().clamp(0, self.cfg.max_subgoals)
+
+
+def _first_layer(mlp: nn.Sequential, parts: list[torch.Tensor]) -> torch.Tensor:
+    """``mlp[0]`` (a Linear) applied to the concatenation of ``parts`` along dim 1 without building
+    it: each part times its block of the weight's columns, summed, plus the bias. A part that needs
+    no gradient (a frozen encoder's features) then costs its weight's gradient alone."""
+    blocks = torch.split(mlp[0].weight, [x.shape[1] for x in parts], dim=1)
+    out = torch.addmm(mlp[0].bias, parts[0], blocks[0].t())
+    for x, w in zip(parts[1:], blocks[1:]):
+        out = torch.addmm(out, x, w.t())
+    return out
+
+
+def _rest(mlp: nn.Sequential, pre: torch.Tensor) -> torch.Tensor:
+    """The MLP after its first layer's pre-activation."""
+    return mlp[2](torch.relu(pre))
+
+
+class AttentionQNet(_TwoPhase, _EObsFeatures, nn.Module):
     """Attention Q-network: Q(s, a) per Eq. 8 from Q_nav (Eq. 5) and Q_int^add (Eq. 7) or Q_int^full (Eq. 6).
 
     ``additive``: Q_int^add(b, o) = f_int^a(b | e_obs, t_sg, v_sg) + f_int^o(o | t_sg), where
     f_int^o(o | t_sg) = MLP(t_sg) . E_obj[o] scores each object through the same object
     embedding table used by the cross-modal attention. Otherwise Q_int^full = f_int(...)
     with 7N atomic outputs. ``cross_modal=False`` drops v_sg from the MLP inputs.
+
+    Computed in two phases (``_TwoPhase``): t_sg, the cross-modal query's logits against every
+    object id's key and f_int^o per (instruction, subgoal count); per sample, the attention over
+    the ids in view (the logits of the ids in ``objects``, weighted by how often each occurs
+    there, plus the no-object entry), v_sg, and the MLPs on [e_obs, t_sg, v_sg].
     """
 
     def __init__(self, cfg: ModelConfig, additive: bool = True, cross_modal: bool = True):
@@ -291,33 +356,67 @@ class AttentionQNet(_EObsFeatures, nn.Module):
         else:
             self.f_int = _mlp(ctx, cfg.hidden, NUM_INTERACTIONS * n)
 
-    def forward(self, rgb, tokens, objects, subgoals_done, text: TextEncoding | None = None,
-                features: torch.Tensor | None = None) -> ModelOutput:
+    def instruction_tables(self, tokens: torch.Tensor, text: TextEncoding | None = None) -> dict:
+        """Per instruction row u (U of them) and subgoal count s (S = max_subgoals + 1): t_sg
+        (U, S, D) and its text attention (U, S, L'); with cross-modal attention, the logits of
+        the query Q' t_sg against the keys K' of every object id and of the no-object embedding
+        (U, S, N + 2: column 0 the padding id, N + 1 no-object) and those entries' values V'
+        (N + 2, D); with the additive head, f_int^o (U, S, N)."""
+        h, valid, _ = self.text(tokens) if text is None else text
+        sa = self.subgoal_attention
+        query = sa.q(self.subgoal_embedding.weight)  # (S, D), Eq. 2's Q s for every N_sg
+        logits = torch.einsum("sd,uld->usl", query, sa.k(h))
+        w_text = _masked_softmax(logits, valid[:, None, :])  # (U, S, L')
+        t_sg = torch.einsum("usl,uld->usd", w_text, sa.v(h))
+        tables = {"t_sg": t_sg, "w_text": w_text, "length": tokens.shape[1]}
+        if self.cross_modal:
+            ca = self.cross_attention
+            entries = torch.cat([self.object_embedding.weight, ca.no_object[None]])  # (N + 2, D)
+            tables["obj_logits"] = ca.q(t_sg) @ ca.k(entries).t()  # (U, S, N + 2), Eq. 4's logits
+            tables["obj_values"] = ca.v(entries)
+        if self.additive:
+            tables["o_score"] = self.f_int_o(t_sg) @ self.object_embedding.weight[1:].t()  # (U, S, N)
+        return tables
+
+    def q_values(self, tables: dict, e_obs: torch.Tensor, objects: torch.Tensor, subgoals_done: torch.Tensor,
+                 instr_index: torch.Tensor) -> ModelOutput:
         n = self.cfg.num_objects
         objects = objects.long()
-        e_obs = self.image_features(rgb) if features is None else features
-        h, tok_valid, _ = self.text(tokens) if text is None else text
-        n_sg = subgoals_done.long().clamp(0, self.cfg.max_subgoals)
-        t_sg, w_text = self.subgoal_attention(self.subgoal_embedding(n_sg), h, tok_valid)
+        e_obs = e_obs.float()
+        b = objects.shape[0]
+        u, s = instr_index, self._subgoal_index(subgoals_done)
+        t_sg = tables["t_sg"][u, s]  # (B, D)
         w_obj = None
+        parts = [e_obs, t_sg]
         if self.cross_modal:
-            v_sg, w_obj = self.cross_attention(t_sg, self.object_embedding(objects), objects != 0)
-            ctx = torch.cat([e_obs, t_sg, v_sg], dim=1)
-        else:
-            ctx = torch.cat([e_obs, t_sg], dim=1)
-        q_nav = self.f_nav(ctx)
+            # how often each id is in view (0: padding, never attended), and the no-object entry;
+            # softmax over the slots = each id's exp(logit) times its count, normalised
+            counts = torch.zeros(b, n + 2, device=objects.device).scatter_add_(
+                1, objects, torch.ones_like(objects, dtype=torch.float32))
+            counts[:, 0] = 0.0
+            counts[:, -1] = 1.0
+            logits = tables["obj_logits"][u, s]
+            top = logits.masked_fill(counts == 0, float("-inf")).amax(dim=1, keepdim=True).detach()
+            mass = torch.exp(logits - top) * counts
+            w_ids = mass / mass.sum(dim=1, keepdim=True)  # (B, N + 2): an id's mass over its slots
+            v_sg = w_ids @ tables["obj_values"]  # Eq. 3-4
+            parts.append(v_sg)
+            per_slot = (w_ids / counts.clamp(min=1.0)).gather(1, objects)  # each slot's weight (0 on padding)
+            w_obj = torch.cat([per_slot, w_ids[:, -1:]], dim=1)
+        q_nav = _rest(self.f_nav, _first_layer(self.f_nav, parts))
         if self.additive:
-            a_score = self.f_int_a(ctx)  # (B, 7)
-            o_score = self.f_int_o(t_sg) @ self.object_embedding.weight[1:].t()  # (B, N)
+            a_score = _rest(self.f_int_a, _first_layer(self.f_int_a, parts))  # (B, 7)
+            o_score = tables["o_score"][u, s]  # (B, N)
             q_int = (a_score[:, :, None] + o_score[:, None, :]).reshape(-1, NUM_INTERACTIONS * n)
         else:
-            q_int = self.f_int(ctx)
+            q_int = _rest(self.f_int, _first_layer(self.f_int, parts))
         q = _apply_mask(torch.cat([q_nav, q_int], dim=1), objects, n)
-        w_text = F.pad(w_text, (0, tokens.shape[1] - w_text.shape[1]))
+        w_text = tables["w_text"][u, s]
+        w_text = F.pad(w_text, (0, tables["length"] - w_text.shape[1]))
         return ModelOutput(q, w_text, w_obj)
 
 
-class RNNQNet(_EObsFeatures, nn.Module):
+class RNNQNet(_TwoPhase, _EObsFeatures, nn.Module):
     """RNN baseline: Q = MLP([e_obs, GRU(instruction), N_sg^e]) with atomic outputs for all 8 + 7N actions.
 
     The instruction has one fixed encoding (the GRU's final state) for the whole
@@ -334,16 +433,19 @@ class RNNQNet(_EObsFeatures, nn.Module):
         self.subgoal_embedding = nn.Embedding(cfg.max_subgoals + 1, d)
         self.head = _mlp(cfg.cnn_features + 2 * d, cfg.hidden, cfg.num_actions)
 
-    def forward(self, rgb, tokens, objects, subgoals_done, text: TextEncoding | None = None,
-                features: torch.Tensor | None = None) -> ModelOutput:
-        e_obs = self.image_features(rgb) if features is None else features
+    def instruction_tables(self, tokens: torch.Tensor, text: TextEncoding | None = None) -> dict:
+        """The instruction's final GRU state (U, D)."""
         _, _, instr = self.text(tokens) if text is None else text
-        s = self.subgoal_embedding(subgoals_done.long().clamp(0, self.cfg.max_subgoals))
-        q = self.head(torch.cat([e_obs, instr, s], dim=1))
+        return {"instr": instr}
+
+    def q_values(self, tables: dict, e_obs: torch.Tensor, objects: torch.Tensor, subgoals_done: torch.Tensor,
+                 instr_index: torch.Tensor) -> ModelOutput:
+        s = self.subgoal_embedding(self._subgoal_index(subgoals_done))
+        q = _rest(self.head, _first_layer(self.head, [e_obs.float(), tables["instr"][instr_index], s]))
         return ModelOutput(_apply_mask(q, objects, self.cfg.num_objects), None, None)
 
 
-class GatedAttentionQNet(nn.Module):
+class GatedAttentionQNet(_TwoPhase, nn.Module):
     """Gated-Attention baseline (Chaplot et al. 2018): conv map * sigmoid(W GRU(instruction)) per channel -> MLP.
 
     The gated map is flattened -> Linear(cnn_features) -> ReLU, concatenated with the
@@ -366,14 +468,25 @@ class GatedAttentionQNet(nn.Module):
         encoder weights (``ConvEncoder.lowp_weights``; the projection after the gate stays float32)."""
         return self.encoder.conv_map(rgb) if lowp is None else self.encoder.conv_map_lowp(rgb, lowp).float()
 
-    def forward(self, rgb, tokens, objects, subgoals_done, text: TextEncoding | None = None,
-                features: torch.Tensor | None = None) -> ModelOutput:
-        fmap = self.image_features(rgb) if features is None else features
+    def perception_parameters(self) -> list[nn.Parameter]:
+        """The conv stack's parameters (what ``image_features`` reads); the projection after the
+        gate belongs to the instruction-conditioned part and trains."""
+        return list(self.encoder.conv.parameters())
+
+    def feature_shape(self) -> tuple[int, ...]:
+        e = self.encoder
+        return (e.out_channels, e.map_size, e.map_size)
+
+    def instruction_tables(self, tokens: torch.Tensor, text: TextEncoding | None = None) -> dict:
+        """The channel gates sigmoid(W GRU(instruction)) (U, C)."""
         _, _, instr = self.text(tokens) if text is None else text
-        gate = torch.sigmoid(self.gate(instr))[:, :, None, None]
-        e = self.encoder.project(fmap * gate)
-        s = self.subgoal_embedding(subgoals_done.long().clamp(0, self.cfg.max_subgoals))
-        q = self.head(torch.cat([e, s], dim=1))
+        return {"gate": torch.sigmoid(self.gate(instr))}
+
+    def q_values(self, tables: dict, fmap: torch.Tensor, objects: torch.Tensor, subgoals_done: torch.Tensor,
+                 instr_index: torch.Tensor) -> ModelOutput:
+        e = self.encoder.project(fmap.float() * tables["gate"][instr_index][:, :, None, None])
+        s = self.subgoal_embedding(self._subgoal_index(subgoals_done))
+        q = _rest(self.head, _first_layer(self.head, [e, s]))
         return ModelOutput(_apply_mask(q, objects, self.cfg.num_objects), None, None)
 
 

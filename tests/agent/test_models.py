@@ -2,6 +2,7 @@
 
 import pytest
 import torch
+from torch.nn import functional as F
 
 from agent.models import (
     ENCODERS,
@@ -330,3 +331,80 @@ def test_forward_from_image_features_equals_forward_from_pixels(name):
         assert (a is None) == (b is None)
         if a is not None:
             assert torch.equal(a, b)
+
+
+def reference_q(m, rgb, tokens, objects, subgoals):
+    """Eq. 1-8 written out per sample, as a direct reading of the paper (and of this module before
+    its two-phase pass): every sample encodes its own instruction, attends over its own object
+    slots, and concatenates [e_obs, t_sg, v_sg] for the MLPs."""
+    cfg, n = m.cfg, m.cfg.num_objects
+    objects = objects.long()
+    h, valid, final = m.text(tokens)
+    s_emb = m.subgoal_embedding(subgoals.long().clamp(0, cfg.max_subgoals))
+    mask = ~interaction_mask(objects, n)
+    if cfg.name in ("rnn", "gated_attention"):
+        if cfg.name == "rnn":
+            q = m.head(torch.cat([m.encoder(rgb), final, s_emb], dim=1))
+        else:
+            gate = torch.sigmoid(m.gate(final))[:, :, None, None]
+            q = m.head(torch.cat([m.encoder.project(m.encoder.conv_map(rgb) * gate), s_emb], dim=1))
+        return q.masked_fill(mask, MASKED_Q), None, None
+    sa = m.subgoal_attention
+    logits = torch.einsum("bd,bld->bl", sa.q(s_emb), sa.k(h)).masked_fill(~valid, float("-inf"))
+    w_text = torch.softmax(logits, dim=-1)
+    t_sg = torch.einsum("bl,bld->bd", w_text, sa.v(h))
+    e_obs = m.encoder(rgb)
+    ctx, w_obj = [e_obs, t_sg], None
+    if m.cross_modal:
+        ca = m.cross_attention
+        o = torch.cat([m.object_embedding(objects), ca.no_object.expand(len(objects), 1, -1)], dim=1)
+        ok = torch.cat([objects != 0, torch.ones(len(objects), 1, dtype=torch.bool)], dim=1)
+        lo = torch.einsum("bd,bkd->bk", ca.q(t_sg), ca.k(o)).masked_fill(~ok, float("-inf"))
+        w_obj = torch.softmax(lo, dim=-1)
+        ctx.append(torch.einsum("bk,bkd->bd", w_obj, ca.v(o)))
+    ctx = torch.cat(ctx, dim=1)
+    q_nav = m.f_nav(ctx)
+    if m.additive:
+        o_score = m.f_int_o(t_sg) @ m.object_embedding.weight[1:].t()
+        q_int = (m.f_int_a(ctx)[:, :, None] + o_score[:, None, :]).reshape(len(objects), -1)
+    else:
+        q_int = m.f_int(ctx)
+    w_text = F.pad(w_text, (0, tokens.shape[1] - w_text.shape[1]))
+    return torch.cat([q_nav, q_int], dim=1).masked_fill(mask, MASKED_Q), w_text, w_obj
+
+
+@pytest.mark.parametrize("text_encoder", TEXT_ENCODERS)
+@pytest.mark.parametrize("name", MODEL_NAMES)
+def test_two_phase_forward_equals_the_equations_written_out(name, text_encoder):
+    """The model's pass (instruction tables, then per-sample Q-values; ids weighted by how often
+    they are in view) computes what Eq. 1-8 written out per sample compute, values and gradients,
+    duplicate ids in view included; and a batch that carries each distinct instruction once
+    (``instr_index``) gets the same as one that repeats them."""
+    rgb, tokens, objects, subgoals = make_batch(b=7, L=15, K=6, seed=11)
+    objects[1, 1] = objects[1, 0]  # an id in two slots
+    m = model(name, text_encoder=text_encoder)
+    got = m(rgb, tokens, objects, subgoals)
+    want = reference_q(m, rgb, tokens, objects, subgoals)
+    for a, b in zip(got, want):
+        assert (a is None) == (b is None)
+        if a is not None:
+            torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
+    w = torch.randn(got.q.shape, generator=torch.Generator().manual_seed(1))
+    valid = interaction_mask(objects, N)
+    grads = torch.autograd.grad((got.q * w)[valid].sum(), list(m.parameters()), allow_unused=True)
+    ref = torch.autograd.grad((want[0] * w)[valid].sum(), list(m.parameters()), allow_unused=True)
+    for (pname, _), g, r in zip(m.named_parameters(), grads, ref):
+        if r is None:
+            assert g is None or not g.any(), pname
+        else:
+            torch.testing.assert_close(g, r, rtol=1e-4, atol=1e-6, msg=pname)
+    # each distinct instruction once: rows 0, 2, 4 repeat as 3, 5, 6
+    rep = torch.tensor([0, 1, 2, 0, 2, 0, 1])
+    tok = tokens[rep]
+    uniq, inverse = torch.unique(tok, dim=0, return_inverse=True)
+    with torch.no_grad():
+        full = m(rgb, tok, objects, subgoals)
+        indexed = m(rgb, uniq, objects, subgoals, instr_index=inverse)
+    torch.testing.assert_close(indexed.q, full.q)
+    if full.text_attention is not None:
+        torch.testing.assert_close(indexed.text_attention[:, :uniq.shape[1]], full.text_attention[:, :uniq.shape[1]])
