@@ -25,7 +25,7 @@ from torch.nn import functional as F
 from agent import machine
 from agent.models import ModelConfig, TextEncoding, build_model, detach_text, encode_instructions, interaction_mask
 
-OBS_FIELDS = ("rgb", "tokens", "objects", "subgoals_done")
+OBS_FIELDS = ("rgb", "tokens", "objects", "subgoals_done")  # a frozen-encoder batch has "features" for "rgb"
 
 
 def linear_schedule(start: float, end: float, duration: int, t: int) -> float:
@@ -94,8 +94,30 @@ def valid_actions(obs: Mapping[str, torch.Tensor], num_objects: int) -> torch.Te
     return valid
 
 
-def _inputs(obs: Mapping[str, torch.Tensor]) -> tuple[torch.Tensor, ...]:
-    return tuple(obs[k] for k in OBS_FIELDS)
+def _forward(net: nn.Module, obs: Mapping[str, torch.Tensor], text: TextEncoding | None = None):
+    """``net`` on an observation batch of frames (``rgb``) or of frozen-encoder ``features``."""
+    return net(obs.get("rgb"), obs["tokens"], obs["objects"], obs["subgoals_done"], text=text,
+               features=obs.get("features"))
+
+
+def _unique_rows(tokens: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(distinct rows, index of each row's) of a 2-D integer tensor (numpy's unique on rows as
+    bytes: much faster than ``torch.unique(dim=0)`` on the CPU)."""
+    a = np.ascontiguousarray(tokens.detach().cpu().numpy())
+    keys = a.view(np.dtype((np.void, a.dtype.itemsize * a.shape[1]))).ravel()
+    _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+    return tokens[torch.as_tensor(first, device=tokens.device)], torch.as_tensor(inverse.reshape(-1), device=tokens.device)
+
+
+def distinct_instructions(tokens: torch.Tensor, next_tokens: torch.Tensor | None = None):
+    """Each distinct instruction row of a batch once: (rows (U, L), index of each sample's row (B,),
+    and that of each next observation's). A transition's s and s' share one instruction, so
+    ``next_tokens`` equal to ``tokens`` (the check is exact) reuse its index."""
+    if next_tokens is None or torch.equal(tokens, next_tokens):
+        rows, index = _unique_rows(tokens)
+        return rows, index, index
+    rows, index = _unique_rows(torch.cat([tokens, next_tokens]))
+    return rows, index[: len(tokens)], index[len(tokens):]
 
 
 class DoubleDQN:
@@ -116,6 +138,12 @@ class DoubleDQN:
             weights over about this many updates, for evaluation (0: none). It is refreshed every
             ``AVERAGE_EVERY`` updates, moving ``AVERAGE_EVERY / average_horizon`` of the way to the
             online weights. Acting in training and the TD target never read it.
+        encoder_state: the ``state_dict`` of a pretrained ``ConvEncoder`` (``agent.perception``),
+            or None (end to end: the CNN trains with the rest). Given, every net's encoder is
+            loaded from it and the parameters its ``image_features`` read
+            (``perception_parameters``) are frozen: out of the optimiser, never changed. Batches
+            may then carry ``features`` (``image_features`` of the frames, computed once when the
+            frame arrived) instead of ``rgb``, and the update runs no CNN.
     """
 
     AVERAGE_EVERY = 4
@@ -131,6 +159,7 @@ class DoubleDQN:
         device: torch.device | str = "cpu",
         amp_bf16: bool = False,
         average_horizon: int = 0,
+        encoder_state: Mapping[str, torch.Tensor] | None = None,
     ):
         if not 0.0 < tau <= 1.0:
             raise ValueError(f"tau must be in (0, 1], got {tau}")
@@ -144,12 +173,19 @@ class DoubleDQN:
         self.target_update_period = int(target_update_period)
         self.tau = float(tau)
         self.online: nn.Module = build_model(cfg).to(self.device, memory_format=torch.channels_last)
+        self.frozen = encoder_state is not None
+        if self.frozen:
+            self.online.encoder.load_state_dict(encoder_state)
+            for p in self.online.perception_parameters():
+                p.requires_grad_(False)
         self.target: nn.Module = build_model(cfg).to(self.device, memory_format=torch.channels_last)
         self.target.load_state_dict(self.online.state_dict())
         self.target.requires_grad_(False)
-        self.amp_bf16 = bool(amp_bf16)
+        self.amp_bf16 = bool(amp_bf16) and not self.frozen  # a frozen encoder never runs in an update
         self._target_lowp: list[torch.Tensor] | None = None  # bf16 target encoder weights, per copy
-        self.optimizer = make_adam(self.online.parameters(), lr=lr, eps=adam_eps)
+        # what trains: every parameter end to end; all but the encoder's perception with a frozen one
+        self._trained = [i for i, p in enumerate(self.online.parameters()) if p.requires_grad]
+        self.optimizer = make_adam([p for p in self.online.parameters() if p.requires_grad], lr=lr, eps=adam_eps)
         self.updates = 0
         self.average_horizon = average_horizon
         self.averaged: nn.Module | None = None
@@ -164,7 +200,7 @@ class DoubleDQN:
                averaged: bool = False) -> torch.Tensor:
         """argmax over valid actions of the online net (``averaged``: of the averaged weights),
         (B,) int64 (``text``: that net's encoding of ``obs["tokens"]``, if already computed)."""
-        return self._argmax_valid(self._net(averaged)(*_inputs(obs), text=text).q, obs)
+        return self._argmax_valid(_forward(self._net(averaged), obs, text).q, obs)
 
     def _net(self, averaged: bool) -> nn.Module:
         if not averaged:
@@ -208,7 +244,7 @@ class DoubleDQN:
         """y = G + d * Q_target(s', argmax_{valid a'} Q_online(s', a')). ``online_text``: the
         online net's encoding of ``next_obs["tokens"]``, if already computed."""
         a_star = self.greedy(next_obs, text=online_text)
-        q_next = self.target(*_inputs(next_obs)).q.gather(1, a_star[:, None]).squeeze(1)
+        q_next = _forward(self.target, next_obs).q.gather(1, a_star[:, None]).squeeze(1)
         return ret + discount * q_next
 
     def loss(self, batch: Mapping[str, Any]) -> tuple[torch.Tensor, torch.Tensor]:
@@ -216,53 +252,64 @@ class DoubleDQN:
 
         Computed with as few passes as the maths allows (``scripts/bench_update.py`` times it):
 
-        * A transition's s and s' belong to one episode, so they carry the same instruction:
-          the online and the target net encode it in one stacked recurrence
-          (``encode_instructions``), and s' reuses the online encoding. The check is exact, so
-          a batch whose instructions differ is encoded for each pass.
-        * The CNN runs on s (with gradients) and on s' (without) apart, and the online heads then
-          run once on the rows of s and s' together; only the rows of s enter the loss.
-        * With ``amp_bf16`` the CNNs run in bfloat16 from weights cast once per update (online)
-          or once per target copy (target), and s' is converted to bfloat16 once for both nets.
+        * Each distinct instruction of the batch is encoded once (``distinct_instructions``; a
+          transition's s and s' share one), by the online and the target net in one stacked
+          recurrence (``encode_instructions``), and each net computes its instruction tables
+          (``instruction_tables``: what depends on the instruction and the subgoal count alone)
+          once for s and s'.
+        * The per-sample part runs on s with gradients and on s' without (online, for the
+          argmax; target, for its value).
+        * Frames: with a frozen encoder the batch carries their features and no CNN runs; end to
+          end the CNN runs on s (with gradients) and on s' (without), and with ``amp_bf16`` in
+          bfloat16 from weights cast once per update (online) or once per target copy (target),
+          s' converted to bfloat16 once for both nets.
 
         ``tests/agent/test_dqn.py`` checks the loss and its gradients against the update written
-        out pass by pass. A network without ``image_features`` takes that written-out path.
+        out pass by pass (``_loss_by_passes``).
         """
         online, target = self.online, self.target
-        if not (hasattr(online, "image_features") and hasattr(target, "image_features")):
-            return self._loss_by_passes(batch)
         obs, nxt = batch["obs"], batch["next_obs"]
-        b = obs["tokens"].shape[0]
-        same = torch.equal(obs["tokens"], nxt["tokens"])
-        if same:
-            text, target_text = encode_instructions([online.text, target.text], obs["tokens"])
-            target_text = detach_text(target_text)
-        else:
-            text, target_text = online.text(obs["tokens"]), None
-        lowp = online.encoder.lowp_weights() if self.amp_bf16 else None
-        features = online.image_features(obs["rgb"], lowp)
+        tokens, index, next_index = distinct_instructions(obs["tokens"], nxt["tokens"])
+        text, target_text = encode_instructions([online.text, target.text], tokens)
+        tables = online.instruction_tables(tokens, text)
         with torch.no_grad():
-            next_rgb = online.encoder.lowp_input(nxt["rgb"]) if self.amp_bf16 else nxt["rgb"]  # converted once
-            next_features = online.image_features(next_rgb, lowp)
-            target_features = target.image_features(next_rgb, self.target_lowp())
-        if same:
-            both = lambda k: torch.cat([obs[k], nxt[k]])  # noqa: E731
-            joint = TextEncoding(*(torch.cat([t, t.detach()]) for t in text))
-            q_all = online(None, both("tokens"), both("objects"), both("subgoals_done"), text=joint,
-                           features=torch.cat([features, next_features])).q
-            q_s, q_next_online = q_all[:b], q_all[b:].detach()
-        else:
-            q_s = online(None, obs["tokens"], obs["objects"], obs["subgoals_done"], text=text, features=features).q
-            with torch.no_grad():
-                q_next_online = online(None, nxt["tokens"], nxt["objects"], nxt["subgoals_done"],
-                                       features=next_features).q
+            target_tables = target.instruction_tables(tokens, detach_text(target_text))
+        features, next_features, target_features = self._features(obs, nxt)
+        q_s = online.q_values(tables, features, obs["objects"], obs["subgoals_done"], index).q
         with torch.no_grad():
+            q_next_online = online.q_values(tables, next_features, nxt["objects"], nxt["subgoals_done"], next_index).q
             a_star = self._argmax_valid(q_next_online, nxt)
-            q_next = target(None, nxt["tokens"], nxt["objects"], nxt["subgoals_done"], text=target_text,
-                            features=target_features).q
+            q_next = target.q_values(target_tables, target_features, nxt["objects"], nxt["subgoals_done"],
+                                     next_index).q
             y = batch["ret"] + batch["discount"] * q_next.gather(1, a_star[:, None]).squeeze(1)
         q = q_s.gather(1, batch["action"][:, None]).squeeze(1)
         return F.smooth_l1_loss(q, y), q.detach()
+
+    def _features(self, obs: Mapping[str, Any], nxt: Mapping[str, Any]):
+        """The image features of s (online, with gradients end to end), of s' for the online net and
+        of s' for the target net (both without)."""
+        if "features" in obs:
+            if not self.frozen:
+                raise ValueError("a batch of image features needs a learner with a frozen encoder "
+                                 "(DoubleDQN(encoder_state=...)); this one trains its CNN and needs 'rgb'")
+            nxt_features = nxt["features"].float()  # converted once for both nets
+            return obs["features"].float(), nxt_features, nxt_features
+        online, target = self.online, self.target
+        lowp = online.encoder.lowp_weights() if self.amp_bf16 else None
+        with torch.set_grad_enabled(torch.is_grad_enabled() and not self.frozen):
+            features = online.image_features(obs["rgb"], lowp)
+        with torch.no_grad():
+            next_rgb = online.encoder.lowp_input(nxt["rgb"]) if self.amp_bf16 else nxt["rgb"]  # converted once
+            next_features = online.image_features(next_rgb, lowp)
+            target_features = next_features if self.frozen else target.image_features(next_rgb, self.target_lowp())
+        return features, next_features, target_features
+
+    @torch.no_grad()
+    def image_features(self, rgb: torch.Tensor) -> torch.Tensor:
+        """The frozen encoder's features of frames (what a replay of features stores)."""
+        if not self.frozen:
+            raise ValueError("image_features: this learner trains its CNN end to end; features are for a frozen encoder")
+        return self.online.image_features(rgb)
 
     def _loss_by_passes(self, batch: Mapping[str, Any]) -> tuple[torch.Tensor, torch.Tensor]:
         """The loss with one plain forward pass per network and batch (float32)."""
@@ -270,7 +317,7 @@ class DoubleDQN:
         text = self.online.text(obs["tokens"])
         shared = detach_text(text) if torch.equal(obs["tokens"], next_obs["tokens"]) else None
         y = self.td_target(next_obs, batch["ret"], batch["discount"], online_text=shared)
-        q = self.online(*_inputs(obs), text=text).q.gather(1, batch["action"][:, None]).squeeze(1)
+        q = _forward(self.online, obs, text).q.gather(1, batch["action"][:, None]).squeeze(1)
         return F.smooth_l1_loss(q, y), q.detach()
 
     def target_lowp(self) -> list[torch.Tensor] | None:
@@ -316,8 +363,10 @@ class DoubleDQN:
 
     @torch.no_grad()
     def _move_towards_online(self, net: nn.Module, rate: float) -> None:
-        """net's weights move ``rate`` of the way to the online net's (1: a copy); buffers are copied."""
+        """net's weights move ``rate`` of the way to the online net's (1: a copy); buffers are copied.
+        A frozen encoder's weights are the same in every net and are left alone."""
         params, online = list(net.parameters()), list(self.online.parameters())
+        params, online = [params[i] for i in self._trained], [online[i] for i in self._trained]
         if rate < 1.0:
             torch._foreach_lerp_(params, online, rate)
         else:

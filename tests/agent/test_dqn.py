@@ -94,8 +94,8 @@ class _PreferInvalid(nn.Module):
         super().__init__()
         self.net = net
 
-    def forward(self, rgb, tokens, objects, subgoals_done, text=None):
-        out = self.net(rgb, tokens, objects, subgoals_done, text=text)
+    def forward(self, rgb, tokens, objects, subgoals_done, **kwargs):
+        out = self.net(rgb, tokens, objects, subgoals_done, **kwargs)
         invalid = ~interaction_mask(objects, N)
         first_invalid = invalid.float().argmax(dim=1)
         q = out.q.clone()
