@@ -27,10 +27,11 @@ window stored, so the newest few steps of each stream become sampleable a little
 
 Memory (``bytes_per_100k``): a transition costs 21_168 B of rgb + 2K objects (int16) + 4 token
 index + 1 subgoals + 4 action + 4 reward + 3 flags + ceil(A/8) of action mask (A actions; none
-without a mask). Measured with kitchen_mj's MAX_VISIBLE K = 29 and A = 211 (train.py's default,
-the env mask on): 21_269 B per transition, 2_126_900_000 B (2.13 GB, 1.98 GiB) per 100k
-transitions, 99.5 % of it the frames (storing next obs too would double it). Arrays are allocated with
-np.zeros, so pages are only committed as the buffer fills.
+without a mask). Measured with kitchen_mj's MAX_VISIBLE K = 29 and A = 211 (the env mask on):
+21_269 B per transition, 2_126_900_000 B (2.13 GB, 1.98 GiB) per 100k transitions, 99.5 % of it
+the frames (storing next obs too would double it). A frozen encoder's replay stores its 512
+float16 features instead of the frame (``obs_key="features"``): 1_125 B per transition, 1.125 GB
+per 1M. Arrays are allocated with np.zeros, so pages are only committed as the buffer fills.
 """
 
 from __future__ import annotations
@@ -53,6 +54,10 @@ class ReplayBuffer:
         n_step: length of the n-step return (>= 1).
         gamma: discount factor.
         rgb_shape: shape of one frame.
+        num_actions: actions of the env's action mask stored with each observation (0: none).
+        obs_key, obs_shape, obs_dtype: what each slot stores of the observation: ``"rgb"`` frames
+            (the default; ``obs_shape`` defaults to ``rgb_shape``), or e.g. ``"features"`` of a
+            frozen image encoder, (512,) float16: 1 KB a transition instead of 21 KB.
     """
 
     def __init__(
@@ -65,6 +70,9 @@ class ReplayBuffer:
         gamma: float = 0.99,
         rgb_shape: tuple[int, ...] = RGB_SHAPE,
         num_actions: int = 0,
+        obs_key: str = "rgb",
+        obs_shape: tuple[int, ...] | None = None,
+        obs_dtype=np.uint8,
     ):
         if n_step < 1:
             raise ValueError(f"n_step must be >= 1, got {n_step}")
@@ -78,8 +86,14 @@ class ReplayBuffer:
         self.n_step = int(n_step)
         self.gamma = float(gamma)
         self.rgb_shape = tuple(rgb_shape)
+        if obs_key in ("objects", "tokens", "subgoals_done", "action_mask") or not obs_key.isidentifier():
+            raise ValueError(f"obs_key {obs_key!r} would clash with another field; use 'rgb' or 'features'")
+        self.obs_key = obs_key
+        self.obs_shape = tuple(self.rgb_shape if obs_shape is None else obs_shape)
+        self.obs_dtype = np.dtype(obs_dtype)
+        self._SLOT_ARRAYS = (obs_key, *self._OTHER_SLOT_ARRAYS)
         c = self.capacity
-        self.rgb = np.zeros((c, *self.rgb_shape), np.uint8)
+        setattr(self, obs_key, np.zeros((c, *self.obs_shape), self.obs_dtype))
         self.objects = np.zeros((c, self.max_objects), np.int16)
         self.token_index = np.zeros(c, np.int32)
         self.subgoals = np.zeros(c, np.uint8)
@@ -118,14 +132,14 @@ class ReplayBuffer:
             self.token_table = np.concatenate([self.token_table, np.stack(new)])
         return out
 
-    def _write(self, envs, rgb, tokens, objects, subgoals, action, reward, terminated, truncated, valid,
+    def _write(self, envs, image, tokens, objects, subgoals, action, reward, terminated, truncated, valid,
                mask=None):
         slots = envs * self.segment + self.pos[envs]
         if self.num_actions:
             if mask is None:
                 raise ValueError("this buffer stores action masks: the observation needs 'action_mask'")
             self.mask[slots] = np.packbits(np.asarray(mask, np.bool_).reshape(len(slots), -1), axis=1)
-        self.rgb[slots] = rgb
+        getattr(self, self.obs_key)[slots] = image
         self.objects[slots] = objects
         self.token_index[slots] = self._token_rows(tokens)
         self.subgoals[slots] = subgoals
@@ -146,7 +160,7 @@ class ReplayBuffer:
         terminated = np.asarray(terminated, np.bool_)
         truncated = np.asarray(truncated, np.bool_)
         self._write(
-            envs, obs["rgb"], obs["tokens"], obs["objects"], obs["subgoals_done"],
+            envs, obs[self.obs_key], obs["tokens"], obs["objects"], obs["subgoals_done"],
             action, reward, terminated, truncated, ~self.prev_done, obs.get("action_mask"),
         )
         self.prev_done = terminated | truncated
@@ -162,7 +176,7 @@ class ReplayBuffer:
         self.truncated[last] |= self.valid[last] & ~self.terminated[last]
         z = np.zeros(len(envs))
         self._write(
-            envs, next_obs["rgb"][envs], np.asarray(next_obs["tokens"])[envs],
+            envs, np.asarray(next_obs[self.obs_key])[envs], np.asarray(next_obs["tokens"])[envs],
             np.asarray(next_obs["objects"])[envs], np.asarray(next_obs["subgoals_done"])[envs],
             z.astype(np.int32), z.astype(np.float32), False, False, False,
             None if next_obs.get("action_mask") is None else np.asarray(next_obs["action_mask"])[envs],
@@ -226,7 +240,7 @@ class ReplayBuffer:
 
     def _gather(self, slots: np.ndarray) -> dict[str, np.ndarray]:
         out = {
-            "rgb": self.rgb[slots],
+            self.obs_key: getattr(self, self.obs_key)[slots],
             "tokens": self.token_table[self.token_index[slots]],
             "objects": self.objects[slots].astype(np.int64),
             "subgoals_done": self.subgoals[slots].astype(np.int64),
@@ -279,13 +293,14 @@ class ReplayBuffer:
         return self.bytes_per_slot() * self.capacity + self.token_table.nbytes
 
     # ----------------------------------------------------------------- state io
-    _SLOT_ARRAYS = ("rgb", "objects", "token_index", "subgoals", "action", "reward", "mask",
-                    "terminated", "truncated", "valid")
+    _OTHER_SLOT_ARRAYS = ("objects", "token_index", "subgoals", "action", "reward", "mask",
+                          "terminated", "truncated", "valid")
 
     def state_arrays(self) -> dict[str, np.ndarray]:
         """Arrays that describe the stored content; the slot arrays are views of the filled
         part of each ring (no copy of the frames)."""
         out: dict[str, np.ndarray] = {
+            "obs_key": np.asarray(self.obs_key), "obs_shape": np.asarray(self.obs_shape, np.int64),
             "segment": np.asarray(self.segment), "num_envs": np.asarray(self.num_envs),
             "max_objects": np.asarray(self.max_objects), "max_tokens": np.asarray(self.max_tokens),
             "pos": self.pos, "count": self.count, "prev_done": self.prev_done,
@@ -300,6 +315,11 @@ class ReplayBuffer:
     def load_state_arrays(self, data) -> None:
         """Inverse of ``state_arrays`` (``data`` may be an ``np.load`` NpzFile). Raises
         ValueError when the layout differs from this buffer's."""
+        key = str(data["obs_key"]) if "obs_key" in data else "rgb"  # files from before frozen features
+        shape = tuple(int(x) for x in data["obs_shape"]) if "obs_shape" in data else RGB_SHAPE
+        if (key, shape) != (self.obs_key, self.obs_shape):
+            raise ValueError(f"replay holds {key} of shape {shape}, this buffer stores {self.obs_key} of "
+                             f"shape {self.obs_shape}")
         for key in ("segment", "num_envs", "max_objects", "max_tokens"):
             if int(data[key]) != getattr(self, key):
                 raise ValueError(f"replay {key} is {int(data[key])}, this buffer has {getattr(self, key)}")

@@ -298,3 +298,60 @@ def test_action_masks_are_stored_as_bits_and_come_back_with_next_obs():
     with pytest.raises(ValueError, match="action_mask"):
         buf.add({k: v for k, v in obs.items() if k != "action_mask"}, np.array([0]), np.zeros(1),
                 np.zeros(1, bool), np.zeros(1, bool))
+
+
+def _features_obs(obs: dict[str, np.ndarray], ids: np.ndarray, dim: int) -> dict[str, np.ndarray]:
+    """The stream's observations with frozen-encoder-like features (float16) in place of frames:
+    each observation's id, then values that depend on it, all exact in float16."""
+    f = np.empty((len(ids), dim), np.float16)
+    f[:, 0] = ids  # ids stay below 2048: exact
+    f[:, 1:] = ((ids[:, None] * 7 + np.arange(1, dim)[None, :]) % 97).astype(np.float16) / 8
+    out = {k: v for k, v in obs.items() if k != "rgb"}
+    out["features"] = f
+    return out
+
+
+@pytest.mark.parametrize("n_step", [1, 3])
+def test_a_replay_of_features_returns_each_transitions_own_features_and_never_mixes_episodes(n_step):
+    """A frozen encoder's replay stores float16 features, not frames: every sampled transition
+    comes back with exactly the features stored with its observation and with its n-step next
+    observation, of the same episode, across ring wraps and through a save and load."""
+    dim, num_envs = 16, 3
+    rng = np.random.default_rng(11 + n_step)
+    buf = ReplayBuffer(150, num_envs, max_objects=K, max_tokens=L, n_step=n_step, gamma=GAMMA,
+                       obs_key="features", obs_shape=(dim,), obs_dtype=np.float16)
+    assert not hasattr(buf, "rgb") and buf.features.dtype == np.float16 and buf.features.shape == (150, dim)
+    stream = VectorStream(num_envs, seed=4)
+    stored: dict[int, np.ndarray] = {}
+    for _ in range(220):  # wraps each 50-slot ring four times
+        ids = stream.ids.copy()
+        obs = _features_obs(stream.obs(), ids, dim)
+        for i, f in zip(ids, obs["features"]):
+            stored[int(i)] = f.copy()
+        ignored = stream.autoreset.copy()
+        action = np.where(ignored, IGNORED, rng.integers(0, 50, num_envs))
+        reward, term, trunc = stream.step(action)
+        buf.add(obs, action, reward, term, trunc)
+    copy = ReplayBuffer(150, num_envs, max_objects=K, max_tokens=L, n_step=n_step, gamma=GAMMA,
+                        obs_key="features", obs_shape=(dim,), obs_dtype=np.float16)
+    copy.load_state_arrays({k: np.array(v) for k, v in buf.state_arrays().items()})
+    for b in (buf.sample(256, rng), copy.sample(256, np.random.default_rng(5))):
+        assert set(b["obs"]) == {"features", "tokens", "objects", "subgoals_done"}
+        assert b["obs"]["features"].dtype == np.float16
+        start = b["obs"]["features"][:, 0].astype(np.int64)
+        nxt = b["next_obs"]["features"][:, 0].astype(np.int64)
+        for i, (s, nx) in enumerate(zip(start, nxt)):
+            np.testing.assert_array_equal(b["obs"]["features"][i], stored[int(s)])
+            np.testing.assert_array_equal(b["next_obs"]["features"][i], stored[int(nx)])
+            assert stream.episode_of[int(s)] == stream.episode_of[int(nx)], "cross-episode transition"
+            assert int(nx) == stream.expected(int(s), n_step, GAMMA)[1]
+        np.testing.assert_array_equal(b["obs"]["objects"][:, 0], start % 30000)  # the same slot's other fields
+    # a replay of frames does not load into one of features, and the message says what each holds
+    frames = ReplayBuffer(150, num_envs, max_objects=K, max_tokens=L, n_step=n_step, gamma=GAMMA)
+    with pytest.raises(ValueError, match=r"replay holds features of shape \(16,\), this buffer stores rgb"):
+        frames.load_state_arrays(buf.state_arrays())
+    # 1M transitions of 512 float16 features and the env's mask fit in about a gigabyte
+    big = ReplayBuffer(1_000_000, 4, max_objects=29, max_tokens=32, n_step=3, num_actions=211, obs_key="features",
+                       obs_shape=(512,), obs_dtype=np.float16)
+    assert big.bytes_per_slot() == 1024 + 58 + 4 + 1 + 4 + 4 + 27 + 3
+    assert big.nbytes() < 1.2e9
