@@ -108,9 +108,14 @@ class PickupNameSwap(gym.Wrapper):
     The wrapper draws the episode's task itself (uniformly over the env's task types, as the env
     does) from its own generator, seeded from ``reset(seed=...)``, so a seeded run repeats
     itself. Place and slice episodes, and resets given a task or an instruction, pass through.
-    Only for envs of the ``train`` split."""
+    Only for envs of the ``train`` split.
 
-    def __init__(self, env: gym.Env, p: float):
+    ``pickup_share`` (for an env whose task types include pickups and others): the episode is a
+    pickup with this probability, else one of the other types, each group drawn uniformly (a
+    curriculum's later stage keeps a share of pickups, so that they are not forgotten). None:
+    uniformly over all the env's types."""
+
+    def __init__(self, env: gym.Env, p: float, pickup_share: float | None = None):
         super().__init__(env)
         if isinstance(p, bool) or not isinstance(p, (int, float)) or not 0.0 <= p <= 1.0:
             raise ValueError(f"PickupNameSwap: p must be a probability in [0, 1]; got {p!r}")
@@ -122,6 +127,20 @@ class PickupNameSwap(gym.Wrapper):
                              f"split {core.split!r}, whose descriptions must stay as they are")
         self.p = float(p)
         self.tasks = tuple(t.name for t in core.choices)
+        self.groups = (tuple(t for t in self.tasks if t.startswith("pickup ")),
+                       tuple(t for t in self.tasks if not t.startswith("pickup ")))
+        if pickup_share is not None:
+            if isinstance(pickup_share, bool) or not isinstance(pickup_share, (int, float)) \
+                    or not 0.0 <= pickup_share <= 1.0:
+                raise ValueError(f"PickupNameSwap: pickup_share must be None or a probability in [0, 1]; "
+                                 f"got {pickup_share!r}")
+            need = [name for name, group, used in (("pickup", self.groups[0], pickup_share > 0),
+                                                   ("place or slice", self.groups[1], pickup_share < 1))
+                    if used and not group]
+            if need:
+                raise ValueError(f"PickupNameSwap: pickup_share {pickup_share} needs {' and '.join(need)} task "
+                                 f"types, which this env has none of (its types: {', '.join(self.tasks)})")
+        self.pickup_share = None if pickup_share is None else float(pickup_share)
         self.rng = np.random.default_rng()
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -129,7 +148,11 @@ class PickupNameSwap(gym.Wrapper):
             self.rng = np.random.default_rng([seed, 0x5A4D])
         options = dict(options or {})
         if "task" not in options and "instruction" not in options:
-            options["task"] = self.tasks[self.rng.integers(len(self.tasks))]
+            if self.pickup_share is None:
+                options["task"] = self.tasks[self.rng.integers(len(self.tasks))]
+            else:
+                group = self.groups[0] if self.rng.random() < self.pickup_share else self.groups[1]
+                options["task"] = group[self.rng.integers(len(group))]
             verb, _, obj = options["task"].partition(" ")
             if verb == "pickup" and self.rng.random() < self.p:
                 pool = language.renamed_pickup_descriptions(obj)

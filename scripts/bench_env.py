@@ -107,17 +107,10 @@ def bench_env(steps: int, seed: int, cache: int) -> float:
 
 
 def bench_vector(steps: int, seed: int, num_envs: int, vector: str) -> float:
-    import importlib.util
-    import sys
-    from pathlib import Path
+    from agent.collect import make_envs
+    from agent.config import TrainConfig
 
-    if "train" not in sys.modules:  # AsyncVectorEnv workers unpickle train._env_thunk
-        spec = importlib.util.spec_from_file_location("train", Path(__file__).resolve().parent / "train.py")
-        module = importlib.util.module_from_spec(spec)
-        sys.modules["train"] = module
-        spec.loader.exec_module(module)
-    train = sys.modules["train"]
-    envs = train.make_envs(train.Args(num_envs=num_envs, vector=vector), "train", "pickup")
+    envs = make_envs(TrainConfig(num_envs=num_envs, vector=vector), "pickup")
     rng = np.random.default_rng(seed)
     _, info = envs.reset(seed=seed)
 

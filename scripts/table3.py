@@ -27,6 +27,7 @@ settings; delete its files to train it again.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import signal
@@ -73,26 +74,35 @@ def train_command(args, model: str) -> list[str]:
 
 
 def train_defaults() -> dict:
-    """Every default of scripts/train.py's Args, read from its source (no import of the trainer).
-    Part of a kept row's training settings: a row is reused only under the defaults it was
-    trained with, so changing a default of train.py retrains instead of reusing stale rows."""
-    import ast
+    """Every default of the trainer's settings (``agent.config.TrainConfig``; no torch), and the
+    modes' presets. Part of a kept row's training settings: a row is reused only under the defaults
+    it was trained with, so changing a default retrains instead of reusing stale rows."""
+    from agent.config import MODE_PRESETS, TrainConfig
 
-    tree = ast.parse((ROOT / "scripts" / "train.py").read_text())
-    (args_class,) = [n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "Args"]
-    return {node.target.id: ast.literal_eval(node.value) for node in args_class.body
-            if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)}
+    return {**dataclasses.asdict(TrainConfig()), "mode_presets": MODE_PRESETS}
+
+
+def _last_given(train_args: list[str], name: str) -> str | None:
+    """The value of the last ``--name`` in ``train_args`` (``--name=value`` or ``--name value``), as
+    argparse reads them, or None."""
+    value = None
+    for i, arg in enumerate(train_args):
+        if arg.startswith(f"--{name}="):
+            value = arg.split("=", 1)[1]
+        elif arg == f"--{name}" and i + 1 < len(train_args):
+            value = train_args[i + 1]
+    return value
 
 
 def averaging(train_args: list[str]) -> bool:
     """Whether train.py, given these extra arguments, keeps a moving average of the weights (the
-    last --average-horizon wins, as in argparse; without one, train.py's default)."""
-    horizon = str(train_defaults()["average_horizon"])
-    for i, arg in enumerate(train_args):
-        if arg.startswith("--average-horizon="):
-            horizon = arg.split("=", 1)[1]
-        elif arg == "--average-horizon" and i + 1 < len(train_args):
-            horizon = train_args[i + 1]
+    last --average-horizon wins, as in argparse; without one, the default of the --mode given)."""
+    from agent.config import MODE_PRESETS, TrainConfig
+
+    mode = _last_given(train_args, "mode") or TrainConfig.mode
+    horizon = _last_given(train_args, "average-horizon")
+    if horizon is None:
+        horizon = str(MODE_PRESETS.get(mode, {}).get("average_horizon", TrainConfig.average_horizon))
     return horizon.strip() not in ("0", "")
 
 
@@ -242,7 +252,7 @@ def main(argv=None) -> int:
         ap.error(f"--eval-seed must be a non-negative integer, got {args.eval_seed}")
     if not args.prefix or "/" in args.prefix or args.prefix in (".", ".."):
         ap.error(f"--prefix must be a plain name (runs are <runs-dir>/<prefix>_<model>), got {args.prefix!r}")
-    options = set(train_defaults())
+    options = set(train_defaults()) - {"mode_presets"}
     for i, extra in enumerate(args.train_arg):
         if not extra.startswith("--"):  # the value of the option before it (--train-arg=--seed --train-arg=3)
             if i > 0 and args.train_arg[i - 1].startswith("--") and "=" not in args.train_arg[i - 1]:

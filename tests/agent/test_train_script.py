@@ -1,10 +1,11 @@
-"""scripts/train.py end to end in a subprocess (tiny budgets, the real env and network): it
-writes a checkpoint and logs, --resume continues with the same counters, Ctrl-C saves."""
+"""scripts/train.py end to end in a subprocess (tiny budgets, the real env and network, the
+frozen encoder that ships in weights/ unless a test says otherwise): it writes a checkpoint and
+logs, --resume continues with the same counters, Ctrl-C saves."""
 
 from __future__ import annotations
 
 import csv
-import importlib.util
+import dataclasses
 import os
 import re
 import signal
@@ -16,7 +17,7 @@ import numpy as np
 import pytest
 import torch
 
-from agent import machine
+from agent import collect, config, machine
 from agent.dqn import resolve_amp_bf16
 from sigint_helpers import interrupt_once_training  # tests/
 
@@ -44,33 +45,32 @@ def _csv(path: Path) -> list[dict]:
         return list(csv.DictReader(f))
 
 
-def _load_train_module():
-    spec = importlib.util.spec_from_file_location("train_under_test", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses resolve string annotations through sys.modules
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_help_lists_every_field():
-    train = _load_train_module()
-    text = train.build_parser().format_help()
-    import dataclasses
-
-    docs = train._field_docs(train.Args)
-    for f in dataclasses.fields(train.Args):
+    """train.py --help lists every setting with its docstring and default, the modes' presets and
+    the frozen encoder's options among them."""
+    text = _run(["--help"]).stdout
+    docs = config.field_docs(config.TrainConfig)
+    for f in dataclasses.fields(config.TrainConfig):
         assert "--" + f.name.replace("_", "-") in text
         assert docs.get(f.name), f"field {f.name} has no docstring"
-    args, given = train.parse_args(["--save-replay", "false", "--resume", "--num-envs", "3"])
+    for flag in ("--mode", "--encoder-weights", "--pickup-share"):
+        assert flag in text
+    assert "end_to_end: 32" in " ".join(text.split())  # --batch-size's preset of the other mode
+    args, given = config.parse_args(["--save-replay", "false", "--resume", "--num-envs", "3"])
     assert args.save_replay is False and args.resume is True and args.num_envs == 3
     assert given == {"save_replay", "resume", "num_envs"}
+    # --mode end_to_end takes that mode's preset for what is not given
+    e2e, given = config.parse_args(["--mode", "end_to_end", "--batch-size", "64"])
+    assert e2e.mode == "end_to_end" and e2e.batch_size == 64
+    assert e2e.replay_ratio == config.MODE_PRESETS["end_to_end"]["replay_ratio"] != config.TrainConfig.replay_ratio
 
 
 def test_train_curriculum_then_resume(tmp_path):
     runs = str(tmp_path)
     first = _run(["--run-name", "tiny", "--runs-dir", runs, "--num-envs", "2", "--vector", "async",
                   "--curriculum", "pickup,place_slice", "--pickup-steps", "130", "--place-slice-steps", "60",
-                  "--save-every", "100", "--n-step", "2", "--text-encoder", "bigru", "--average-horizon", "8", *TINY])
+                  "--save-every", "100", "--n-step", "2", "--text-encoder", "bigru", "--average-horizon", "8",
+                  "--eval-splits-place-slice", "unseen_desc,obj_obj,task_obj", *TINY])
     run = tmp_path / "tiny"
     assert (run / "checkpoint.pt").is_file() and (run / "checkpoint.pt.prev").is_file()
     assert (run / "replay.npz").is_file()
@@ -165,16 +165,17 @@ def test_train_curriculum_then_resume(tmp_path):
     assert restored > 0 and [m["replay"] for m in saved["machines"]] == [0, restored]
     for m in saved["machines"]:
         assert {k: m[k] for k in record} == record
-        assert m["device"] == "cpu" and m["amp_bf16"] is resolve_amp_bf16("auto")
+        assert m["device"] == "cpu" and m["amp_bf16"] is False  # a frozen encoder never runs in an update
+    assert saved["encoder_weights"]["digest"] and saved["config"]["mode"] == "frozen"
     assert machine.describe() in second.stdout
 
 
 def test_amp_bf16_on_runs_in_bfloat16_and_warns_where_the_cpu_has_no_amx(tmp_path):
     """--amp-bf16 on trains the CNN in bfloat16 on any CPU, and says so on stderr where that is
     the slow path (no AMX tiles): what this machine's flags call for, either way."""
-    proc = _run(["--run-name", "bf16", "--runs-dir", str(tmp_path), "--num-envs", "1", "--vector", "sync",
-                 "--curriculum", "pickup", "--pickup-steps", "60", "--save-replay", "false", "--amp-bf16", "on",
-                 *TINY])
+    proc = _run(["--mode", "end_to_end", "--run-name", "bf16", "--runs-dir", str(tmp_path), "--num-envs", "1",
+                 "--vector", "sync", "--curriculum", "pickup", "--pickup-steps", "60", "--save-replay", "false",
+                 "--amp-bf16", "on", *TINY])
     warned = "warning: --amp-bf16 on: this CPU has no AMX bfloat16 tiles" in proc.stderr
     assert warned is not machine.has_amx_bf16(), proc.stderr[-2000:]
     saved = torch.load(tmp_path / "bf16" / "checkpoint.pt", weights_only=True)
@@ -266,18 +267,19 @@ def test_a_save_that_cannot_be_written_warns_keeps_the_last_one_and_fails_at_the
     assert _counters(run / "checkpoint.pt")["env_steps"] >= 100
 
 
-def test_same_command_repeats_itself_across_the_stage_switch(tmp_path):
+@pytest.mark.parametrize("mode", config.MODES)
+def test_same_command_repeats_itself_across_the_stage_switch(tmp_path, mode):
     """Seeding in one place: one command run twice gives the same episodes, losses and weights,
-    through a wrapping replay buffer, renamed pickup descriptions (--name-swap), an evaluation and
-    the switch to the place/slice stage; and
-    so does the same command with its updates in a second thread (--update-thread true)."""
-    args = ["--num-envs", "2", "--vector", "async", "--curriculum", "pickup,place_slice", "--pickup-steps", "120",
-            "--place-slice-steps", "80", "--save-replay", "false", "--save-every", "0", "--average-horizon", "8",
-            *TINY, "--buffer-size", "60", "--eval-every", "100", "--eval-splits-pickup", "train",
-            "--eval-splits-place-slice", "train", "--name-swap", "0.5"]
+    through a wrapping replay buffer, renamed pickup descriptions (--name-swap), an evaluation, the
+    switch to the place/slice stage and its share of pickups; in either mode."""
+    args = ["--mode", mode, "--num-envs", "2", "--vector", "async", "--curriculum", "pickup,place_slice",
+            "--pickup-steps", "120", "--place-slice-steps", "80", "--save-replay", "false", "--save-every", "0",
+            "--average-horizon", "8", *TINY, "--buffer-size", "60", "--eval-every", "100",
+            "--eval-splits-pickup", "train", "--eval-splits-place-slice", "train", "--name-swap", "0.5",
+            "--pickup-share", "0.3", "--replay-ratio", "0.25"]
     runs = {}
-    for name, extra in (("first", []), ("second", []), ("threaded", ["--update-thread", "true"])):
-        _run(["--run-name", name, "--runs-dir", str(tmp_path), *args, *extra])
+    for name in ("first", "second"):
+        _run(["--run-name", name, "--runs-dir", str(tmp_path), *args])
         rows = [(r["step"], r["tag"], r["value"]) for r in _csv(tmp_path / name / "metrics.csv")
                 if r["tag"].startswith(("charts/episode_", "charts/success", "losses/", "eval"))]
         learner = torch.load(tmp_path / name / "checkpoint.pt", map_location="cpu", weights_only=True)["learner"]
@@ -285,47 +287,52 @@ def test_same_command_repeats_itself_across_the_stage_switch(tmp_path):
     rows1, learner1 = runs["first"]
     stage2 = [r for r in rows1 if int(r[0]) > 120 and r[1] == "losses/td_loss"]
     assert stage2 and any(r[1] == "charts/episode_return" for r in rows1)  # the check covers the second stage
-    for name in ("second", "threaded"):
-        rows2, learner2 = runs[name]
-        assert rows1 == rows2, name
-        for kind in ("online", "target", "averaged"):
-            for key, value in learner1[kind].items():
-                assert torch.equal(value, learner2[kind][key]), (name, kind, key)
+    rows2, learner2 = runs["second"]
+    assert rows1 == rows2
+    for kind in ("online", "target", "averaged"):
+        for key, value in learner1[kind].items():
+            assert torch.equal(value, learner2[kind][key]), (kind, key)
 
 
 def test_resume_keeps_renaming_off_for_a_checkpoint_older_than_it():
     """A checkpoint written before --name-swap existed trained without it: resuming one keeps it off
-    (it is on by default now), unless the command line gives it; a newer checkpoint keeps its own."""
-    train = _load_train_module()
-    assert train.Args().name_swap > 0  # on by default, so an older run would switch it on halfway
-    old_config = {k: v for k, v in vars(train.Args(seed=7)).items() if k != "name_swap"}
-    args, given = train.parse_args(["--run-name", "old", "--resume"])
-    resumed = train.resumed_args(args, old_config, given)
-    assert resumed.name_swap == 0.0 and resumed.seed == 7 and resumed.resume
-    args, given = train.parse_args(["--run-name", "old", "--resume", "--name-swap", "0.3"])
-    assert train.resumed_args(args, old_config, given).name_swap == 0.3
-    newer = {**old_config, "name_swap": 0.5}
-    args, given = train.parse_args(["--run-name", "new", "--resume"])
-    assert train.resumed_args(args, newer, given).name_swap == 0.5
+    (it is on by default now), unless the command line gives it; a newer checkpoint keeps its own.
+    One from before the frozen mode resumes end to end, without a share of pickups."""
+    TrainConfig, resumed = config.TrainConfig, config.resumed_config
+    assert TrainConfig().name_swap > 0  # on by default, so an older run would switch it on halfway
+    old_config = {k: v for k, v in vars(TrainConfig(seed=7)).items()
+                  if k not in ("name_swap", "mode", "pickup_share", "encoder_weights")}
+    args, given = config.parse_args(["--run-name", "old", "--resume"])
+    r = resumed(args, old_config, given)
+    assert r.name_swap == 0.0 and r.seed == 7 and r.resume
+    assert r.mode == "end_to_end" and r.pickup_share == 0.0
+    args, given = config.parse_args(["--run-name", "old", "--resume", "--name-swap", "0.3"])
+    assert resumed(args, old_config, given).name_swap == 0.3
+    newer = {**old_config, "name_swap": 0.5, "mode": "frozen", "pickup_share": 0.2}
+    args, given = config.parse_args(["--run-name", "new", "--resume"])
+    r = resumed(args, newer, given)
+    assert r.name_swap == 0.5 and r.mode == "frozen" and r.pickup_share == 0.2
     # called from Python with nothing marked as given (the saved config holds resume=False)
-    resumed = train.resumed_args(train.Args(run_name="new", resume=True), newer)
-    assert resumed.name_swap == 0.5 and resumed.seed == 7 and resumed.resume
+    r = resumed(TrainConfig(run_name="new", resume=True), newer)
+    assert r.name_swap == 0.5 and r.seed == 7 and r.resume
 
 
 def test_renaming_wraps_only_training_envs_of_a_stage_with_pickups():
-    """--name-swap wraps the pickup stage's envs in PickupNameSwap; the place/slice stage has no
-    pickup tasks, so its envs, and the episodes they draw, are those of a run without renaming;
-    and the evaluation envs are never renamed."""
+    """--name-swap wraps the pickup stage's envs in PickupNameSwap; the place/slice stage without a
+    pickup share has no pickup tasks, so its envs, and the episodes they draw, are those of a run
+    without renaming; with --pickup-share its envs draw that share of pickups (renamed too); and
+    the evaluation envs are never renamed."""
     from kitchen_mj.envs import PickupNameSwap
     from kitchen_mj.language import descriptions
 
-    train = _load_train_module()
-    pickup = train._env_thunk("train", "pickup", 0, False, 0.8)
-    place_slice = train._env_thunk("train", "place_slice", 0, False, 0.8)
-    plain = train._env_thunk("train", "place_slice", 0, False, 0.0)
+    pickup = collect.env_thunk("train", "pickup", 0, False, 0.8)
+    place_slice = collect.env_thunk("train", "place_slice", 0, False, 0.8)
+    plain = collect.env_thunk("train", "place_slice", 0, False, 0.0)
+    tasks, share = collect.stage_tasks("place_slice", 0.25)
+    mixed = collect.env_thunk("train", tasks, 0, False, 1.0, share)
     # the evaluation envs of a renaming run's pickup stage: never renamed
-    args = train.Args(name_swap=1.0, max_steps=0)
-    evals = [train.make_eval_env(args, split, "pickup") for split in ("train", "unseen_desc")]
+    cfg = config.TrainConfig(name_swap=1.0, max_steps=0)
+    evals = [collect.make_eval_env(cfg, split, "pickup") for split in ("train", "unseen_desc")]
     try:
         assert isinstance(pickup, PickupNameSwap)
         assert not isinstance(place_slice, PickupNameSwap) and not isinstance(plain, PickupNameSwap)
@@ -337,8 +344,17 @@ def test_renaming_wraps_only_training_envs_of_a_stage_with_pickups():
             for seed in range(5):  # each episode's description is one of its own task's, of that split
                 text = env.reset(seed=seed)[0]["instruction"]
                 assert text in [d.text for d in descriptions(split=split, task=core.task.name)], (split, text)
+        assert isinstance(mixed, PickupNameSwap) and tasks is None and share == 0.25
+        drawn = []
+        for seed in range(400):
+            mixed.reset(seed=seed)
+            drawn.append(mixed.unwrapped.core.task)
+        pickups = [t for t in drawn if t.kind == "pickup"]
+        assert 0.18 < len(pickups) / len(drawn) < 0.32
+        assert {t.tag for t in drawn} == {"pickup", "seen"}  # never an unseen task type
+        assert len({t.name for t in drawn if t.kind != "pickup"}) == 15
     finally:
-        for env in (pickup, place_slice, plain, *evals):
+        for env in (pickup, place_slice, plain, mixed, *evals):
             env.close()
 
 
@@ -347,7 +363,12 @@ def test_renaming_wraps_only_training_envs_of_a_stage_with_pickups():
      "--model must be one of ours, no_cross_modal, full, rnn, gated_attention, got 'transformer'"),
     (["--curriculum", "slice"], "--curriculum takes stages from pickup, place_slice, got 'slice'"),
     (["--resume"], "--resume needs --run-name"),
-    (["--encoder", "resnet"], "--encoder must be one of nature, small, got 'resnet'"),
+    (["--encoder", "resnet"], "--encoder must be one of nature, small or auto, got 'resnet'"),
+    (["--mode", "frozen_e2e"], "--mode must be one of frozen, end_to_end, got 'frozen_e2e'"),
+    (["--pickup-share", "1.5"], "--pickup-share must be a probability in [0, 1], got 1.5"),
+    (["--encoder-weights", "/nonexistent/enc.pt"], "encoder weights /nonexistent/enc.pt: no such file"),
+    (["--encoder", "nature"], "are for the 'small' conv stack with 512 features; the model has 'nature'"),
+    (["--mode", "end_to_end", "--encoder-weights", "weights/encoder.pt"], "--encoder-weights is for --mode frozen"),
     (["--text-encoder", "lstm"], "--text-encoder must be one of gru, bigru, got 'lstm'"),
     (["--average-horizon", "3"], "--average-horizon must be 0 (no average) or at least 4 updates, got 3"),
     (["--name-swap", "1.5"], "--name-swap must be a probability in [0, 1], got 1.5"),
@@ -367,7 +388,7 @@ def test_bad_arguments_exit_with_a_message(bad, message):
 def test_physics_error_episode_is_written_for_replay_episode(tmp_path):
     """train.py's record of an episode cut short by a physics error, taken from a real vector
     env's batched info, is a line that scripts/replay_episode.py reads and replays; and
-    train.store_step keeps the replay from learning from the broken world that step returned."""
+    collect.store_step keeps the replay from learning from the broken world that step returned."""
     import json
 
     import gymnasium as gym
@@ -379,7 +400,6 @@ def test_physics_error_episode_is_written_for_replay_episode(tmp_path):
     from kitchen_mj.expert import Expert
     from kitchen_mj.world import OBJECT_IDS
 
-    train = _load_train_module()
     encoder = ObsEncoder()
     rb = ReplayBuffer(256, 1, max_objects=kitchen_mj.MAX_VISIBLE, max_tokens=language.MAX_TOKENS, n_step=3,
                       gamma=0.9, num_actions=kitchen_mj.NUM_ACTIONS)
@@ -390,8 +410,8 @@ def test_physics_error_episode_is_written_for_replay_episode(tmp_path):
         core = envs.envs[0].unwrapped.core
         expert = Expert(core)
         expert.reset()
-        assert not train.physics_error(info, 0)
-        assert not train.record_physics_error(tmp_path / "none.jsonl", 0, info, 0)
+        assert not collect.physics_error(info, 0)
+        assert not collect.record_physics_error(tmp_path / "none.jsonl", 0, info, 0)
         injected = False
         frames = [obs["rgb"][0].copy()]
         for _ in range(60):
@@ -399,22 +419,22 @@ def test_physics_error_episode_is_written_for_replay_episode(tmp_path):
                 lettuce = core.sim.obj_body[OBJECT_IDS["lettuce"]]
                 core.sim.data.qvel[core.sim.vadr[lettuce]] = np.nan
                 injected = True
-            obs_b = train.with_mask(encoder(obs), info, True)
+            obs_b = collect.with_mask(encoder(obs), info, True)
             actions = np.array([expert.act()])
             obs, reward, terminated, truncated, info = envs.step(actions)
-            train.store_step(rb, obs_b, actions, reward, terminated, truncated, info)
+            collect.store_step(rb, obs_b, actions, reward, terminated, truncated, info)
             frames.append(obs["rgb"][0].copy())
             if terminated[0] or truncated[0]:
                 break
         assert injected and truncated[0] and not terminated[0]
-        error = train.physics_error(info, 0)
+        error = collect.physics_error(info, 0)
         assert error
         err_info = info
         # the autoreset step and one more, as train.py goes on
         for _ in range(2):
-            obs_b = train.with_mask(encoder(obs), info, True)
+            obs_b = collect.with_mask(encoder(obs), info, True)
             obs, reward, terminated, truncated, info = envs.step(actions)
-            train.store_step(rb, obs_b, actions, reward, terminated, truncated, info)
+            collect.store_step(rb, obs_b, actions, reward, terminated, truncated, info)
     finally:
         envs.close()
     # Every sampled transition of the broken episode ends before the failed step: none starts
@@ -428,7 +448,7 @@ def test_physics_error_episode_is_written_for_replay_episode(tmp_path):
     assert n - 1 in nexts and not any(np.array_equal(frames[n], x) for x in sample["next_obs"]["rgb"])
 
     path = tmp_path / "physics_errors.jsonl"
-    assert train.record_physics_error(path, 1234, err_info, 0)
+    assert collect.record_physics_error(path, 1234, err_info, 0)
     line = json.loads(path.read_text().splitlines()[0])
     assert line["env_steps"] == 1234 and line["error"] == error
     assert line["record"]["split"] == "train" and len(line["record"]["actions"]) >= 2
@@ -436,34 +456,3 @@ def test_physics_error_episode_is_written_for_replay_episode(tmp_path):
     res = subprocess.run([sys.executable, "scripts/replay_episode.py", str(path)], cwd=ROOT, capture_output=True,
                          text=True, timeout=120)
     assert "place apple in plate" in res.stdout and res.stdout.count("DIFFERS") == 1, res.stdout + res.stderr
-
-
-def test_update_thread_runs_the_updates_in_order_and_reraises_their_errors():
-    """train.UpdateThread: the updates it runs in its thread leave the learner exactly as the
-    same updates run in the caller's; an update's error reaches the caller at wait(); a second
-    submit before wait() is refused."""
-    sys.path.insert(0, str(ROOT / "tests" / "agent"))
-    from test_dqn import _batch, _learner
-
-    train = _load_train_module()
-    batches = [_batch(seed=s) for s in range(3)]
-    threaded, direct = _learner(lr=1e-3), _learner(lr=1e-3)
-    worker = train.UpdateThread(threaded, torch_threads=torch.get_num_threads())
-    try:
-        assert worker.wait() is None  # nothing pending
-        worker.submit(batches[:2])
-        with pytest.raises(RuntimeError, match="not waited for"):
-            worker.submit(batches[2:])
-        losses = worker.wait()
-        worker.submit(batches[2:])
-        last = worker.wait()
-        expected = [direct.update(b) for b in batches]
-        assert losses == expected[1] and last == expected[2]
-        assert threaded.updates == direct.updates == 3
-        for (name, p), q in zip(threaded.online.named_parameters(), direct.online.parameters()):
-            assert torch.equal(p, q), name
-        worker.submit([{"obs": {}}])  # not a batch: the update's own error, raised here
-        with pytest.raises(KeyError):
-            worker.wait()
-    finally:
-        worker.close()

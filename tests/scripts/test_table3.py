@@ -195,16 +195,16 @@ def test_table3_reads_train_py_defaults_and_the_last_average_horizon_given():
     import dataclasses
     import importlib.util
 
-    def load(name):
-        spec = importlib.util.spec_from_file_location(f"{name}_under_test", ROOT / "scripts" / f"{name}.py")
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[spec.name] = module  # dataclasses resolve string annotations through sys.modules
-        spec.loader.exec_module(module)
-        return module
+    from agent.config import MODE_PRESETS, TrainConfig
 
-    table3_mod, train = load("table3"), load("train")
-    # every default, read from the source, as the dataclass has it
-    assert table3_mod.train_defaults() == {f.name: f.default for f in dataclasses.fields(train.Args)}
-    assert table3_mod.averaging([]) == (train.Args().average_horizon != 0)
+    spec = importlib.util.spec_from_file_location("table3_under_test", ROOT / "scripts" / "table3.py")
+    table3_mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = table3_mod  # dataclasses resolve string annotations through sys.modules
+    spec.loader.exec_module(table3_mod)
+    # every default, as the trainer's dataclass has it, and the modes' presets
+    assert table3_mod.train_defaults() == {**{f.name: f.default for f in dataclasses.fields(TrainConfig)},
+                                           "mode_presets": MODE_PRESETS}
+    assert table3_mod.averaging([]) == (TrainConfig().average_horizon != 0)
     assert not table3_mod.averaging(["--average-horizon=8", "--average-horizon", "0"])
     assert table3_mod.averaging(["--average-horizon=0", "--average-horizon=16"])
+    assert table3_mod.averaging(["--mode=end_to_end"]) == (MODE_PRESETS["end_to_end"]["average_horizon"] != 0)

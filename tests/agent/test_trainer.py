@@ -1,0 +1,72 @@
+"""The trainer as a library (agent/trainer.py): imported and run in this process for a few hundred
+env steps in each mode, stopped, resumed from its checkpoint, with the real env, replay and
+networks (tiny budgets)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from agent.config import TrainConfig, preset
+from agent.trainer import Trainer
+
+TINY = dict(num_envs=2, vector="sync", buffer_size=4000, learning_starts=60, batch_size=16, replay_ratio=0.25,
+            max_steps=20, log_every=50, eval_episodes=1, eval_every=0, progress=False, torch_threads=1,
+            save_every=0, average_horizon=8, target_update_period=10)
+
+
+def _quiet(_text: str) -> None:
+    pass
+
+
+@pytest.mark.parametrize("mode", ["frozen", "end_to_end"])
+def test_trainer_runs_a_few_hundred_steps_in_each_mode_and_resumes(tmp_path, mode):
+    cfg = preset(mode, run_name=f"lib_{mode}", runs_dir=str(tmp_path), curriculum="pickup,place_slice",
+                 pickup_steps=200, place_slice_steps=200, encoder="small", **TINY)
+    trainer = Trainer(cfg, log=_quiet)
+    assert trainer.learner.frozen is (mode == "frozen")
+    # the replay holds what the mode stores: a frozen encoder's float16 features, or the frames
+    assert trainer.rb.obs_key == ("features" if mode == "frozen" else "rgb")
+    first = trainer.train(max_env_steps=260)  # past the stage switch, then a save: resumable
+    trainer.close()
+    assert not first["finished"] and not first["interrupted"]
+    assert 260 <= first["env_steps"] < 400 and first["stage"] == 1 and first["updates"] > 0
+    assert first["samples"] == first["updates"] * 16
+    saved = torch.load(tmp_path / f"lib_{mode}" / "checkpoint.pt", weights_only=True)
+    assert saved["counters"]["env_steps"] == first["env_steps"] and saved["config"]["mode"] == mode
+    if mode == "frozen":
+        stored = trainer.rb.features[: trainer.rb.count[0]]
+        assert stored.dtype == np.float16 and np.abs(stored.astype(np.float32)).sum() > 0
+        encoder = {k: v for k, v in saved["learner"]["online"].items() if k.startswith("encoder.")}
+    # a new Trainer resumes the run from its checkpoint (and replay) and finishes it
+    again = Trainer(dataclasses.replace(cfg, resume=True), log=_quiet)
+    assert again.counters["env_steps"] == first["env_steps"] and len(again.rb) > 0
+    assert again.learner.updates == first["updates"]
+    last = again.train()
+    again.close()
+    assert last["finished"] and last["env_steps"] >= 400 and last["updates"] > first["updates"]
+    assert {"place_slice/unseen_desc", "place_slice/obj_obj"} <= set(last["eval"])
+    done = torch.load(tmp_path / f"lib_{mode}" / "checkpoint.pt", weights_only=True)
+    assert done["counters"]["stage"] == 1 and done["counters"]["stage_evaluated"]
+    if mode == "frozen":  # the encoder's weights went through both parts unchanged
+        for k, v in encoder.items():
+            assert torch.equal(done["learner"]["online"][k], v), k
+    # a finished run resumed trains no further
+    idle = Trainer(dataclasses.replace(cfg, resume=True), log=_quiet)
+    assert idle.train()["env_steps"] == last["env_steps"]
+    idle.close()
+
+
+def test_the_default_config_is_the_frozen_mode_and_finishes_its_budget_in_two_hours_here():
+    """What scripts/train.py runs with no arguments (its budgets are measured in docs/; here only
+    that they are the frozen mode's and that its encoder ships)."""
+    from agent.config import DEFAULT_ENCODER_WEIGHTS
+    from agent.perception import load_encoder
+
+    cfg = TrainConfig()
+    assert cfg.mode == "frozen" and cfg.curriculum == "pickup,place_slice" and 0 < cfg.pickup_share < 1
+    data = load_encoder(DEFAULT_ENCODER_WEIGHTS, encoder="small", features=512)
+    assert data["record"]["config"]["method"] in ("labels", "reconstruction")
