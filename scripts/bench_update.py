@@ -9,7 +9,15 @@ the default without the CNN's shortcuts: the first convolution folded along the 
 
     python scripts/bench_update.py                       # Nature CNN, 2 torch threads
     python scripts/bench_update.py --encoder small --threads 1
-    python scripts/bench_update.py --profile 20          # where train.py's default update spends its time
+    python scripts/bench_update.py --profile 20          # where the end-to-end update spends its time
+    python scripts/bench_update.py --rows frozen --threads 1 --batch-sizes 64,128,256,512   # the frozen mode's update
+    python scripts/bench_update.py --rows frozen --profile 20 --batch-size 256
+
+``--rows frozen`` times the default training mode's update instead: a learner with a frozen
+encoder (``DoubleDQN(encoder_state=...)``) on batches of stored float16 features, no CNN, at each
+of ``--batch-sizes``, printing milliseconds per update and sampled transitions per second; the
+batches' instructions are drawn from a pool of ``--instructions`` distinct ones (a replay holds a
+few hundred: each training description, and the renamed pickup ones), as the replay gives them.
 
 ``--profile N`` runs N updates of train.py's default row (bigru, compiled recurrence, bf16 CNN
 where the CPU has AMX, averaged weights) under ``torch.profiler`` instead, and prints the
@@ -108,8 +116,11 @@ def main() -> None:
     p.add_argument("--vocab", type=int, default=145)
     p.add_argument("--rounds", type=int, default=3, help="interleaved rounds per configuration")
     p.add_argument("--updates", type=int, default=40, help="updates per timed block")
-    p.add_argument("--rows", default="all", choices=("all", "cnn"),
-                   help="all rows, or only the default's (bigru, compiled recurrence) with the CNN's shortcuts on and off")
+    p.add_argument("--rows", default="all", choices=("all", "cnn", "frozen"),
+                   help="all rows, or only the end-to-end default's (bigru, compiled recurrence) with the CNN's shortcuts "
+                        "on and off, or the frozen mode's update at each --batch-sizes")
+    p.add_argument("--batch-sizes", default="64,128,256,512", help="with --rows frozen: comma-separated batch sizes")
+    p.add_argument("--instructions", type=int, default=300, help="with --rows frozen: distinct instructions in the pool")
     p.add_argument("--profile", type=int, default=0, metavar="N",
                    help="profile N updates of train.py's default row by operator instead (0: time the rows)")
     p.add_argument("--top", type=int, default=25, help="operators listed by --profile")
@@ -123,6 +134,16 @@ def main() -> None:
         p.error(f"--tokens takes a number of tokens from 1 to {language.MAX_TOKENS}; got {opts.tokens}")
     torch.set_num_threads(opts.threads)
     rng = np.random.default_rng(0)
+    if opts.rows == "frozen":
+        try:
+            sizes = [int(x) for x in opts.batch_sizes.split(",") if x.strip()]
+        except ValueError:
+            sizes = []
+        if not sizes or min(sizes) < 1 or opts.instructions < 1:
+            p.error(f"--batch-sizes takes comma-separated whole numbers >= 1 and --instructions one >= 1; got "
+                    f"{opts.batch_sizes!r} and {opts.instructions}")
+        frozen_rows(opts, rng, sizes)
+        return
     if opts.profile:
         profile(opts, rng)
         return
@@ -163,6 +184,108 @@ def main() -> None:
               f"{'on' if average else 'off':8s} {'-' if null else cnn:9s} "
               f"{statistics.median(times[c]):6.1f}  "
               + " ".join(f"{t:.1f}" for t in times[c]))
+
+
+def frozen_learner(opts) -> DoubleDQN:
+    """The default mode's learner: a frozen small encoder (random weights: the update never runs
+    it), the bigru text encoder, the averaged weights (train.py's defaults)."""
+    from agent.config import TrainConfig
+    from agent.models import build_encoder
+
+    torch.manual_seed(0)
+    d = TrainConfig()
+    cfg = ModelConfig(opts.model, num_objects=29, vocab_size=opts.vocab, encoder="small", text_encoder=d.text_encoder)
+    return DoubleDQN(cfg, lr=d.learning_rate, target_update_period=d.target_update_period,
+                     average_horizon=d.average_horizon, encoder_state=build_encoder("small", cfg.cnn_features).state_dict())
+
+
+def feature_batch(rng, learner: DoubleDQN, pool: np.ndarray, batch: int) -> dict:
+    """A batch as the replay of features gives it: float16 features, instructions from ``pool``
+    (s and s' share one), up to 5 distinct ids in view, n_sg 0..2."""
+    shape = learner.online.feature_shape()
+    idx = rng.integers(0, len(pool), batch)
+
+    def obs():
+        objects = np.zeros((batch, 29), np.int64)
+        for b in range(batch):
+            k = rng.integers(0, 6)
+            objects[b, :k] = rng.choice(np.arange(1, 30), k, replace=False)
+        return {"features": torch.from_numpy(rng.random((batch, *shape)).astype(np.float16)),
+                "tokens": torch.from_numpy(pool[idx]), "objects": torch.from_numpy(objects),
+                "subgoals_done": torch.from_numpy(rng.integers(0, 3, batch)),
+                "action_mask": torch.from_numpy(rng.random((batch, 211)) < 0.2)}
+
+    return {"obs": obs(), "next_obs": obs(), "action": torch.from_numpy(rng.integers(0, 8, batch)),
+            "ret": torch.randn(batch), "discount": torch.full((batch,), 0.97)}
+
+
+def instruction_pool(rng, opts) -> np.ndarray:
+    pool = np.zeros((opts.instructions, language.MAX_TOKENS), np.int64)
+    for row in pool:
+        length = rng.integers(max(1, opts.tokens - 10), opts.tokens + 1)
+        row[:length] = rng.integers(2, opts.vocab, length)
+    return pool
+
+
+def frozen_rows(opts, rng, sizes: list[int]) -> None:
+    pool = instruction_pool(rng, opts)
+    if opts.profile:
+        learner = frozen_learner(opts)
+        batches = [feature_batch(rng, learner, pool, opts.batch_size) for _ in range(10 + opts.profile)]
+        for b in batches:
+            b["next_obs"]["tokens"] = b["obs"]["tokens"]
+        profile_updates(learner, batches, opts, f"frozen encoder (features), model={opts.model} batch={opts.batch_size}")
+        return
+    learners = {b: frozen_learner(opts) for b in sizes}
+    times: dict[int, list[float]] = {b: [] for b in sizes}
+    made = {}
+    for b, learner in learners.items():
+        made[b] = []
+        for _ in range(5 + opts.updates):
+            batch = feature_batch(rng, learner, pool, b)
+            batch["next_obs"]["tokens"] = batch["obs"]["tokens"]
+            made[b].append(batch)
+        for batch in made[b][:5]:  # warm-up
+            learner.update(batch)
+    for _, b in itertools.product(range(opts.rounds), sizes):
+        t0 = time.perf_counter()
+        for batch in made[b][5:]:
+            learners[b].update(batch)
+        times[b].append((time.perf_counter() - t0) / opts.updates * 1e3)
+    print(f"bench_update --rows frozen: model={opts.model} threads={opts.threads} instructions in the pool="
+          f"{opts.instructions} tokens<={opts.tokens} rounds={opts.rounds}x{opts.updates} updates (median of rounds)")
+    print(f"  {machine.describe()}")
+    print(f"  {'batch':>6s} {'distinct instr.':>15s} {'ms/update':>10s} {'samples/s':>10s}  rounds (ms)")
+    for b in sizes:
+        ms = statistics.median(times[b])
+        distinct = statistics.mean(len(np.unique(x["obs"]["tokens"].numpy(), axis=0)) for x in made[b][5:])
+        print(f"  {b:6d} {distinct:15.0f} {ms:10.1f} {b / ms * 1e3:10.0f}  " + " ".join(f"{t:.1f}" for t in times[b]))
+
+
+def profile_updates(learner: DoubleDQN, batches: list, opts, what: str) -> None:
+    """Operators of ``learner``'s updates on ``batches`` (the first 10 warm up) by self time."""
+    from torch.profiler import ProfilerActivity
+    from torch.profiler import profile as torch_profile
+
+    for b in batches[:10]:
+        learner.update(b)
+    with torch_profile(activities=[ProfilerActivity.CPU], record_shapes=True) as prof:
+        t0 = time.perf_counter()
+        for b in batches[10:]:
+            learner.update(b)
+        wall = (time.perf_counter() - t0) / opts.profile * 1e3
+    n = opts.profile
+    rows = list(prof.key_averages(group_by_input_shape=True))
+    self_ms = sum(e.self_cpu_time_total for e in rows) / 1e3 / n
+    calls = sum(e.count for e in rows if e.key.startswith("aten::")) / n
+    print(f"bench_update --profile: {what}, threads={opts.threads}, {n} updates")
+    print(f"  {machine.describe()}")
+    print(f"  {wall:.1f} ms per update under the profiler (wall); operators' self time {self_ms:.1f} ms per "
+          f"update; {calls:.0f} aten operator calls per update")
+    print(f"  {'self ms/update':>14s} {'calls/update':>12s}  operator  [input shapes]")
+    for e in sorted(rows, key=lambda e: -e.self_cpu_time_total)[:opts.top]:
+        shapes = ", ".join(str(list(s)) for s in (e.input_shapes or []) if s)
+        print(f"  {e.self_cpu_time_total / 1e3 / n:14.2f} {e.count / n:12.1f}  {e.key}  [{shapes[:90]}]")
 
 
 def profile(opts, rng) -> None:

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -199,3 +200,43 @@ def test_check_placements_counts_no_physics_errors_and_refuses_bad_names():
     res = subprocess.run([sys.executable, "scripts/check_placements.py", "--object", "sink"], cwd=ROOT,
                          capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and "cannot be picked up; valid:" in res.stderr, res.stderr
+
+
+def test_pretrain_encoder_writes_a_file_that_train_py_takes(tmp_path):
+    """scripts/pretrain_encoder.py, tiny: an encoder file and its JSON record; train.py trains on
+    it (frozen mode) and says which file it used; bad settings are refused before anything runs."""
+    import json
+
+    enc = tmp_path / "enc.pt"
+    out = run("scripts/pretrain_encoder.py", "--out", str(enc), "--frames", "60", "--epochs", "1", "--threads", "1",
+              "--batch-size", "16")
+    assert f"wrote {enc}" in out and "held out: cell_acc=" in out
+    record = json.loads((tmp_path / "enc.pt.json").read_text())
+    assert record["config"]["frames"] == 60 and record["frames"] == 60 and "heading_acc" in record["metrics"]
+    trained = run("scripts/train.py", "--encoder-weights", str(enc), "--run-name", "t", "--runs-dir", str(tmp_path),
+                  "--curriculum", "pickup", "--pickup-steps", "60", "--num-envs", "1", "--vector", "sync",
+                  "--learning-starts", "30", "--batch-size", "8", "--eval-episodes", "1", "--progress", "false",
+                  "--save-replay", "false", "--buffer-size", "1000")
+    assert f"from {enc}" in trained and "mode=frozen" in trained
+    for bad, says in ((["--method", "pixels"], "method must be one of labels, reconstruction"),
+                      (["--frames", "5"], "frames must be an integer >= 20"),
+                      (["--out", str(tmp_path / "no" / "enc.pt")], "does not exist")):
+        res = subprocess.run([sys.executable, "scripts/pretrain_encoder.py", *bad], cwd=ROOT, capture_output=True,
+                             text=True, timeout=120)
+        assert res.returncode == 2 and says in res.stderr, res.stderr[-1000:]
+
+
+def test_bench_train_compare_prints_both_modes_as_one_json_object():
+    import json
+
+    out = run("scripts/bench_train.py", "--compare", "--json", "--steps", "200", "--window", "100",
+              "--learning-starts", "100", "--set", "num_envs=2", "--set", "batch_size=16", timeout=600)
+    report = json.loads(out)
+    for mode in ("frozen", "end_to_end"):
+        r = report[mode]
+        for key in ("env_steps_per_s", "updates_per_s", "samples_per_s", "batch_size"):
+            assert r[key] > 0, (mode, key)
+        assert r["batch_size"] == 16 and r["samples_per_s"] == pytest.approx(r["updates_per_s"] * 16, rel=0.01)
+    assert report["frozen"]["encoder"] == "small" and report["end_to_end"]["encoder"] == "nature"
+    assert report["ratio"]["samples_per_s"] == pytest.approx(
+        report["frozen"]["samples_per_s"] / report["end_to_end"]["samples_per_s"])
