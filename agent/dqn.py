@@ -23,7 +23,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from agent import machine
-from agent.models import ModelConfig, TextEncoding, build_model, detach_text, encode_instructions, interaction_mask
+from agent.models import PER_INSTRUCTION, ModelConfig, TextEncoding, build_model, detach_text, interaction_mask
 
 OBS_FIELDS = ("rgb", "tokens", "objects", "subgoals_done")  # a frozen-encoder batch has "features" for "rgb"
 
@@ -100,12 +100,46 @@ def _forward(net: nn.Module, obs: Mapping[str, torch.Tensor], text: TextEncoding
                features=obs.get("features"))
 
 
+def _row_keys(tokens: torch.Tensor) -> np.ndarray:
+    """Each row of a 2-D integer tensor as one bytes-like numpy scalar (hashable, comparable)."""
+    a = np.ascontiguousarray(tokens.detach().cpu().numpy())
+    return a.view(np.dtype((np.void, a.dtype.itemsize * a.shape[1]))).ravel()
+
+
+class TargetTables:
+    """The target net's instruction tables (``instruction_tables``), computed once per distinct
+    instruction while the target net stays as it is: its weights change only at a copy, every
+    ``target_update_period`` updates, so a replay's few hundred instructions are encoded once per
+    copy instead of once per update. ``clear()`` at every change of the target's weights."""
+
+    def __init__(self):
+        self.clear()
+
+    def clear(self) -> None:
+        self.slot: dict[bytes, int] = {}
+        self.rows: dict[str, torch.Tensor] = {}
+        self.shared: dict = {}
+
+    @torch.no_grad()
+    def get(self, target: nn.Module, tokens: torch.Tensor) -> dict:
+        """The tables of ``tokens``' rows (distinct instructions), without the text attention."""
+        keys = [k.tobytes() for k in _row_keys(tokens)]
+        missing = [i for i, k in enumerate(keys) if k not in self.slot]
+        if missing:
+            made = target.instruction_tables(tokens[torch.as_tensor(missing, device=tokens.device)])
+            new = {k: v for k, v in made.items() if k in PER_INSTRUCTION and k != "w_text"}
+            self.shared = {k: v for k, v in made.items() if k not in PER_INSTRUCTION}
+            for j, i in enumerate(missing):
+                self.slot[keys[i]] = len(self.slot)
+            self.rows = new if not self.rows else {k: torch.cat([self.rows[k], v]) for k, v in new.items()}
+        idx = torch.as_tensor([self.slot[k] for k in keys], device=tokens.device)
+        return {**self.shared, **{k: v[idx] for k, v in self.rows.items()}}
+
+
 def _unique_rows(tokens: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """(distinct rows, index of each row's) of a 2-D integer tensor (numpy's unique on rows as
     bytes: much faster than ``torch.unique(dim=0)`` on the CPU)."""
-    a = np.ascontiguousarray(tokens.detach().cpu().numpy())
-    keys = a.view(np.dtype((np.void, a.dtype.itemsize * a.shape[1]))).ravel()
-    _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+    _, first, inverse = np.unique(_row_keys(tokens), return_index=True, return_inverse=True)
     return tokens[torch.as_tensor(first, device=tokens.device)], torch.as_tensor(inverse.reshape(-1), device=tokens.device)
 
 
@@ -183,6 +217,7 @@ class DoubleDQN:
         self.target.requires_grad_(False)
         self.amp_bf16 = bool(amp_bf16) and not self.frozen  # a frozen encoder never runs in an update
         self._target_lowp: list[torch.Tensor] | None = None  # bf16 target encoder weights, per copy
+        self.target_tables = TargetTables()  # the target's instruction tables, per copy
         # what trains: every parameter end to end; all but the encoder's perception with a frozen one
         self._trained = [i for i, p in enumerate(self.online.parameters()) if p.requires_grad]
         self.optimizer = make_adam([p for p in self.online.parameters() if p.requires_grad], lr=lr, eps=adam_eps)
@@ -253,10 +288,10 @@ class DoubleDQN:
         Computed with as few passes as the maths allows (``scripts/bench_update.py`` times it):
 
         * Each distinct instruction of the batch is encoded once (``distinct_instructions``; a
-          transition's s and s' share one), by the online and the target net in one stacked
-          recurrence (``encode_instructions``), and each net computes its instruction tables
+          transition's s and s' share one), and the online net computes its instruction tables
           (``instruction_tables``: what depends on the instruction and the subgoal count alone)
-          once for s and s'.
+          once for s and s'. The target net's tables are kept from earlier updates while its
+          weights stay the same (``TargetTables``).
         * The per-sample part runs on s with gradients and on s' without (online, for the
           argmax; target, for its value).
         * Frames: with a frozen encoder the batch carries their features and no CNN runs; end to
@@ -270,10 +305,8 @@ class DoubleDQN:
         online, target = self.online, self.target
         obs, nxt = batch["obs"], batch["next_obs"]
         tokens, index, next_index = distinct_instructions(obs["tokens"], nxt["tokens"])
-        text, target_text = encode_instructions([online.text, target.text], tokens)
-        tables = online.instruction_tables(tokens, text)
-        with torch.no_grad():
-            target_tables = target.instruction_tables(tokens, detach_text(target_text))
+        tables = online.instruction_tables(tokens)
+        target_tables = self.target_tables.get(target, tokens)
         features, next_features, target_features = self._features(obs, nxt)
         q_s = online.q_values(tables, features, obs["objects"], obs["subgoals_done"], index).q
         with torch.no_grad():
@@ -378,6 +411,7 @@ class DoubleDQN:
         if force or self.tau < 1.0 or self.updates % self.target_update_period == 0:
             self._move_towards_online(self.target, 1.0 if force else self.tau)
             self._target_lowp = None
+            self.target_tables.clear()
 
     def update_average(self) -> None:
         """Move the averaged weights ``AVERAGE_EVERY / average_horizon`` of the way to the online
@@ -406,6 +440,7 @@ class DoubleDQN:
         self.optimizer.load_state_dict(state["optimizer"])
         self.updates = int(state["updates"])
         self._target_lowp = None
+        self.target_tables.clear()
         if self.averaged is not None:
             self.averaged.load_state_dict(state.get("averaged", state["online"]))
 

@@ -40,6 +40,7 @@ _GRU_PARAMS = ("weight_ih_l0", "weight_hh_l0", "bias_ih_l0", "bias_hh_l0")
 
 __all__ = [
     "MASKED_Q",
+    "PER_INSTRUCTION",
     "NUM_NAV",
     "NUM_INTERACTIONS",
     "MODEL_NAMES",
@@ -59,6 +60,8 @@ __all__ = [
 ]
 
 MASKED_Q: float = -1e8
+# the entries of instruction_tables that hold one row per instruction (the others are shared)
+PER_INSTRUCTION = frozenset({"t_sg", "w_text", "obj_logits", "o_score", "instr", "gate"})
 NUM_NAV: int = 8
 NUM_INTERACTIONS: int = 7
 MODEL_NAMES = ("ours", "no_cross_modal", "full", "rnn", "gated_attention")
@@ -411,8 +414,10 @@ class AttentionQNet(_TwoPhase, _EObsFeatures, nn.Module):
         else:
             q_int = _rest(self.f_int, _first_layer(self.f_int, parts))
         q = _apply_mask(torch.cat([q_nav, q_int], dim=1), objects, n)
-        w_text = tables["w_text"][u, s]
-        w_text = F.pad(w_text, (0, tables["length"] - w_text.shape[1]))
+        w_text = None
+        if "w_text" in tables:  # (tables kept for a target net's values leave it out)
+            w_text = tables["w_text"][u, s]
+            w_text = F.pad(w_text, (0, tables["length"] - w_text.shape[1]))
         return ModelOutput(q, w_text, w_obj)
 
 

@@ -232,6 +232,28 @@ def _reference_loss(learner: DoubleDQN, batch: dict) -> torch.Tensor:
     return torch.nn.functional.smooth_l1_loss(q, y)
 
 
+@pytest.mark.parametrize("tau", [1.0, 0.5])
+def test_target_tables_kept_between_copies_are_those_of_the_current_target(tau):
+    """The target net's instruction tables are kept from one update to the next (TargetTables)
+    only while its weights stay the same: before every update, across hard copies every 3 updates
+    (or Polyak steps every update) and a reload, the loss is the one written out pass by pass."""
+    learner = _learner(target_update_period=3, tau=tau, lr=3e-3)
+    batches = [_batch(seed=20 + k) for k in range(4)]
+    for b in batches:  # s and s' share their instructions, as replay batches do
+        b["next_obs"]["tokens"] = b["obs"]["tokens"].clone()
+    for step in range(8):
+        batch = batches[step % 4]  # instructions seen before: their tables are in the cache
+        loss, _ = learner.loss(batch)
+        torch.testing.assert_close(loss, _reference_loss(learner, batch), msg=f"update {step}")
+        learner.update(batch)
+    assert learner.target_tables.slot or tau < 1.0  # kept since the last copy
+    other = _learner(target_update_period=3, tau=tau)
+    other.load_state_dict(learner.state_dict())
+    other.loss(batches[0])
+    other.load_state_dict(_learner().state_dict())  # new weights: the kept tables go
+    torch.testing.assert_close(other.loss(batches[0])[0], _reference_loss(other, batches[0]))
+
+
 @pytest.mark.parametrize("name", MODEL_NAMES)
 def test_loss_with_the_shared_instruction_encoding_equals_separate_encodings(name):
     """s and s' of a transition share their instruction, so the update encodes it once; the
