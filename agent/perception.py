@@ -296,12 +296,33 @@ def pretrain(cfg: PretrainConfig, progress: bool = False, log: Callable[[str], N
         train_s = time.time() - t1
     finally:
         torch.set_num_threads(threads)
+    rms = fold_feature_scale(net.encoder, rgb[train_idx[:8192]])
+    active = rms > 1e-6
     state = {k: v.detach().clone() for k, v in net.encoder.state_dict().items()}
     record = {"config": dataclasses.asdict(cfg), "metrics": history[-1], "history": history,
-              "frames": len(rgb), "held_out": len(held_out), "collect_s": collect_s, "train_s": train_s}
+              "frames": len(rgb), "held_out": len(held_out), "collect_s": collect_s, "train_s": train_s,
+              "features_active": int(active.sum()), "feature_rms_before_scaling": float(np.median(rms[active]))}
     log(f"encoder: {cfg.method}, {len(rgb)} frames collected in {collect_s:.0f} s, trained in {train_s:.0f} s; held out: "
         + " ".join(f"{k}={v:.3f}" for k, v in history[-1].items() if k != "epoch"))
     return state, record
+
+
+@torch.no_grad()
+def fold_feature_scale(encoder: ConvEncoder, rgb: np.ndarray, batch: int = 512) -> np.ndarray:
+    """Rescale the encoder's features to unit root-mean-square each over ``rgb``, in place, by folding
+    a positive scale per feature into the last Linear (a positive factor passes through the ReLU).
+    The pretraining heads see features of any scale; the Q-networks' MLPs, initialised for inputs of
+    unit size, would see them drown the instruction's 32-dimensional inputs (pretrained features have
+    a norm of about 80). Features never active on ``rgb`` are left as they are (zero). Returns the
+    RMS before the scaling."""
+    sq = torch.zeros(encoder.features)
+    for lo in range(0, len(rgb), batch):
+        sq += encoder(torch.from_numpy(rgb[lo: lo + batch])).pow(2).sum(0)
+    rms = (sq / len(rgb)).sqrt()
+    scale = torch.where(rms > 1e-6, 1.0 / rms.clamp(min=1e-6), torch.ones_like(rms))
+    encoder.fc.weight.mul_(scale[:, None])
+    encoder.fc.bias.mul_(scale)
+    return rms.numpy()
 
 
 # ------------------------------------------------------------------ files
