@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # One-time set-up on a fresh machine (safe to rerun): system GL libraries and a C compiler, a
-# virtual environment in .venv, the CPU build of torch, and this project with its test extras.
+# virtual environment in .venv, the CPU build of torch, and this project with its test extras and
+# Ray (the `ray` extra, for scripts/table3.py --ray and its tests: about 80 MB to download, 255 MB
+# installed).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -24,4 +26,4 @@ fi
 .venv/bin/pip install -q --upgrade pip >/dev/null 2>&1 || true
 # the CPU build (an open range would pull a CUDA build of several GB)
 .venv/bin/python -c "import torch" 2>/dev/null || .venv/bin/pip install -q torch==2.13.0
-.venv/bin/pip install -q -e ".[dev]"
+.venv/bin/pip install -q -e ".[dev,ray]"
