@@ -34,34 +34,50 @@ def _bench_report(tmp_path, name, args):
     return r, json.loads(out.read_text())
 
 
-def _check_report(report, ended):
+PICKUP = {"pickup / seen desc", "pickup / unseen desc"}
+TASKS = {"pickup / seen desc": 10, "pickup / unseen desc": 10, "seen tasks / seen desc": 15,
+         "seen tasks / unseen desc": 15, "unseen tasks obj-obj": 5, "unseen tasks task-obj": 5}
+
+
+def _check_report(report, ended, columns=PICKUP):
     assert report["ended"] == ended and report["env_steps"] > 0 and report["wall_s"] > 0
     assert report["machine"] == machine.record()  # the CPU that gave the figures
     assert set(report["success"]) == {"online", "averaged"}  # the run keeps an average
+    assert report["mode"] == "frozen" and report["encoder_weights"]["digest"]  # train.py's default mode
     for weights, row in report["success"].items():
-        assert set(row) == {"pickup / seen desc", "pickup / unseen desc"}
+        assert set(row) == set(columns)
         for column, value in row.items():
             assert 0.0 <= value <= 1.0
-            assert report["met"][weights][column] == (value >= report["targets"][column])
-            # one success rate per pickup task type (one description each for the held-out column),
-            # whose mean is the column's
+            if column in report["targets"]:
+                assert report["met"][weights][column] == (value >= report["targets"][column])
+            # one success rate per task type of the column, whose mean is the column's
             tasks = report["per_task"][weights][column]
-            assert len(tasks) == 10 and all(name.startswith("pickup ") for name in tasks)
+            assert len(tasks) == TASKS[column]
             assert value == pytest.approx(sum(tasks.values()) / len(tasks))
 
 
 def test_a_run_that_reaches_its_step_budget_is_evaluated(tmp_path):
     r, report = _bench_report(tmp_path, "b", ["--minutes", "10", "--pickup-steps", "120"])
-    _check_report(report, "reached --pickup-steps")
+    _check_report(report, "reached its budgets")
     assert report["env_steps"] >= 120
     counters = torch.load(tmp_path / "b" / "checkpoint.pt", map_location="cpu", weights_only=True)["counters"]
     assert counters["env_steps"] == report["env_steps"]
-    assert "held-out desc" in r.stdout and "online" in r.stdout and "averaged" in r.stdout
+    assert "pickup held-out" in r.stdout and "online" in r.stdout and "averaged" in r.stdout
     assert machine.describe() in r.stdout
     # a second benchmark into the same run folder is refused, and the first run is left as it was
     again = _bench(["--minutes", "1", "--runs-dir", str(tmp_path), "--run-name", "b", *TINY])
     assert again.returncode != 0 and "exists" in again.stderr and str(tmp_path / "b") in again.stderr
     assert (tmp_path / "b" / "checkpoint.pt").is_file()
+
+
+def test_the_full_curriculum_is_evaluated_in_every_column(tmp_path):
+    r, report = _bench_report(tmp_path, "f", ["--stage", "full", "--minutes", "10", "--pickup-steps", "60",
+                                              "--place-slice-steps", "60"])
+    _check_report(report, "reached its budgets", columns=set(TASKS))
+    assert report["stage"] == "full" and report["pickup_steps"] == 60 and report["place_slice_steps"] == 60
+    assert set(report["targets"]) == {"seen tasks / seen desc", "seen tasks / unseen desc", "pickup / seen desc",
+                                      "pickup / unseen desc"}
+    assert "obj-obj" in r.stdout and "reported" in r.stdout
 
 
 def test_the_time_limit_stops_the_training_with_a_save(tmp_path):
