@@ -313,8 +313,12 @@ def _first_layer(mlp: nn.Sequential, parts: list[torch.Tensor]) -> torch.Tensor:
     """``mlp[0]`` (a Linear) applied to the concatenation of ``parts`` along dim 1 without building
     it: each part times its block of the weight's columns, summed, plus the bias. A part that needs
     no gradient (a frozen encoder's features) then costs its weight's gradient alone."""
-    blocks = torch.split(mlp[0].weight, [x.shape[1] for x in parts], dim=1)
-    out = torch.addmm(mlp[0].bias, parts[0], blocks[0].t())
+    return _blockwise(mlp[0].weight, mlp[0].bias, parts)
+
+
+def _blockwise(weight: torch.Tensor, bias: torch.Tensor, parts: list[torch.Tensor]) -> torch.Tensor:
+    blocks = torch.split(weight, [x.shape[1] for x in parts], dim=1)
+    out = torch.addmm(bias, parts[0], blocks[0].t())
     for x, w in zip(parts[1:], blocks[1:]):
         out = torch.addmm(out, x, w.t())
     return out
@@ -379,6 +383,11 @@ class AttentionQNet(_TwoPhase, _EObsFeatures, nn.Module):
             tables["obj_values"] = ca.v(entries)
         if self.additive:
             tables["o_score"] = self.f_int_o(t_sg) @ self.object_embedding.weight[1:].t()  # (U, S, N)
+        # the first layers of the two MLPs on [e_obs, t_sg, v_sg] (f_nav, and f_int^a or f_int),
+        # stacked once here and run as one product per part for every batch of samples
+        heads = (self.f_nav, self.f_int_a if self.additive else self.f_int)
+        tables["w1"] = torch.cat([h[0].weight for h in heads])
+        tables["b1"] = torch.cat([h[0].bias for h in heads])
         return tables
 
     def q_values(self, tables: dict, e_obs: torch.Tensor, objects: torch.Tensor, subgoals_done: torch.Tensor,
@@ -406,13 +415,15 @@ class AttentionQNet(_TwoPhase, _EObsFeatures, nn.Module):
             parts.append(v_sg)
             per_slot = (w_ids / counts.clamp(min=1.0)).gather(1, objects)  # each slot's weight (0 on padding)
             w_obj = torch.cat([per_slot, w_ids[:, -1:]], dim=1)
-        q_nav = _rest(self.f_nav, _first_layer(self.f_nav, parts))
+        hidden = torch.relu(_blockwise(tables["w1"], tables["b1"], parts))  # (B, 2 x hidden): both MLPs
+        h = self.cfg.hidden
+        q_nav = self.f_nav[2](hidden[:, :h])
         if self.additive:
-            a_score = _rest(self.f_int_a, _first_layer(self.f_int_a, parts))  # (B, 7)
+            a_score = self.f_int_a[2](hidden[:, h:])  # (B, 7)
             o_score = tables["o_score"][u, s]  # (B, N)
             q_int = (a_score[:, :, None] + o_score[:, None, :]).reshape(-1, NUM_INTERACTIONS * n)
         else:
-            q_int = _rest(self.f_int, _first_layer(self.f_int, parts))
+            q_int = self.f_int[2](hidden[:, h:])
         q = _apply_mask(torch.cat([q_nav, q_int], dim=1), objects, n)
         w_text = None
         if "w_text" in tables:  # (tables kept for a target net's values leave it out)
