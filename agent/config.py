@@ -73,8 +73,8 @@ class TrainConfig:
     """env-step budget of the place/slice stage"""
     pickup_share: float = 0.2
     """share of the place/slice stage's training episodes that are pickups (their training descriptions, renamed as by --name-swap), so the pickups are not forgotten (0: place/slice tasks only)"""
-    num_envs: int = 4
-    """parallel envs for collection"""
+    num_envs: int = 8
+    """parallel envs for collection (spawned processes; 8 ran about a quarter more env steps/s than 4 here, see docs/speed.md)"""
     vector: str = "async"
     """async (one spawned process per env) | sync (in-process; for --num-envs 1 or debugging)"""
     overlap: bool = True
@@ -135,8 +135,8 @@ class TrainConfig:
     """epsilon of the evaluation policy (0: greedy)"""
     eval_splits_pickup: str = "train,unseen_desc"
     """splits evaluated in the pickup stage (train: its training descriptions)"""
-    eval_splits_place_slice: str = "train,unseen_desc,obj_obj,task_obj"
-    """splits evaluated in the place/slice stage (train: its training descriptions)"""
+    eval_splits_place_slice: str = "train,unseen_desc,obj_obj,task_obj,pickup:train,pickup:unseen_desc"
+    """splits evaluated in the place/slice stage (train: its training descriptions; pickup:<split>: the pickup tasks', to see whether they are kept)"""
     log_every: int = 1000
     """env steps between scalar logs of losses, epsilon and speed"""
     save_every: int = 100_000
@@ -150,7 +150,7 @@ class TrainConfig:
 # What --mode end_to_end sets (the settings that mode was tuned with: see docs/experiments.md).
 MODE_PRESETS: dict[str, dict] = {
     "frozen": {},
-    "end_to_end": {"torch_threads": 2, "pickup_steps": 500_000, "place_slice_steps": 1_000_000, "pickup_share": 0.0,
+    "end_to_end": {"torch_threads": 2, "num_envs": 4, "pickup_steps": 500_000, "place_slice_steps": 1_000_000, "pickup_share": 0.0,
                    "buffer_size": 100_000, "batch_size": 32, "replay_ratio": 0.25, "target_update_period": 1000,
                    "average_horizon": 2000, "eval_every": 50_000,
                    "eval_splits_place_slice": "unseen_desc,obj_obj,task_obj"},

@@ -62,13 +62,13 @@ class PretrainConfig:
     """conv stack: small | nature (agent.encoders)"""
     features: int = 512
     """size of the feature vector (the models' cnn_features)"""
-    frames: int = 48_000
+    frames: int = 64_000
     """frames to collect (10 % are held out for the metrics)"""
     expert_share: float = 0.5
     """share of the episodes walked by the expert (with random actions mixed in); the rest are random walks"""
     expert_noise: float = 0.25
     """probability of a random valid action at each step of an expert episode"""
-    epochs: int = 10
+    epochs: int = 12
     """passes over the training frames"""
     batch_size: int = 128
     """frames per gradient step"""

@@ -483,6 +483,8 @@ class Trainer:
 
                 if not self.interrupted and (self._stage_done() or not training):  # the stage is finished
                     c["stage_evaluated"] = run_eval()
+                    if c["stage_evaluated"] and c["stage"] < len(stages) - 1:
+                        self._keep_stage_end(stage)
                     if training and c["stage"] < len(stages) - 1:
                         rb.cut(self.obs_b)  # the next stage's envs start fresh streams
                         self.obs_b = None
@@ -492,6 +494,24 @@ class Trainer:
                     env.close()
         finally:
             bar.close()
+
+    def _keep_stage_end(self, stage: str) -> None:
+        """The networks at the end of a stage that another follows, as ``checkpoint_<stage>.pt``
+        (what ``scripts/evaluate.py`` reads; no replay): the pickups' level before the place/slice
+        stage, against which forgetting is measured."""
+        path = self.run_dir / f"checkpoint_{stage}.pt"
+        if path.exists():
+            return
+        c = self.counters
+        try:
+            save_checkpoint(path, {
+                "learner": {k: v for k, v in self.learner.state_dict().items() if k != "optimizer"},
+                "counters": dict(c, updates=self.learner.updates, samples=self.samples), "epsilon": self.epsilon,
+                "rng": capture_rng(self.rng), "config": dataclasses.asdict(self.cfg),
+                "model_config": dataclasses.asdict(self.model_cfg), "machines": self.machines,
+                "encoder_weights": self.encoder_info})
+        except CheckpointWriteError as err:
+            tqdm.write(f"warning: the networks at the end of stage {stage} were not kept: {err}", file=sys.stderr)
 
     def _episode_end(self, info: dict, i: int, ret: float, length: int) -> None:
         c, logger = self.counters, self.logger

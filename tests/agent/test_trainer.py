@@ -54,6 +54,14 @@ def test_trainer_runs_a_few_hundred_steps_in_each_mode_and_resumes(tmp_path, mod
     if mode == "frozen":  # the encoder's weights went through both parts unchanged
         for k, v in encoder.items():
             assert torch.equal(done["learner"]["online"][k], v), k
+    # the networks at the end of the pickup stage are kept for evaluate.py (forgetting is measured against them)
+    from agent.policy import GreedyPolicy
+
+    stage_end = tmp_path / f"lib_{mode}" / "checkpoint_pickup.pt"
+    kept = torch.load(stage_end, weights_only=True)
+    assert kept["counters"]["stage"] == 0 and kept["counters"]["env_steps"] >= 200 and "optimizer" not in kept["learner"]
+    policy = GreedyPolicy.from_checkpoint(stage_end, weights="averaged")
+    assert policy.config.name == "ours"
     # a finished run resumed trains no further
     idle = Trainer(dataclasses.replace(cfg, resume=True), log=_quiet)
     assert idle.train()["env_steps"] == last["env_steps"]
