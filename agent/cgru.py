@@ -82,9 +82,9 @@ def library() -> ctypes.CDLL | None:
             p, i = ctypes.c_void_p, ctypes.c_int
             for suffix in ("f32", "f64"):
                 fwd = getattr(lib, f"gru_forward_{suffix}")
-                fwd.argtypes = [i, i, i, i, p, p, p, p, p, i]
+                fwd.argtypes = [i, i, i, i, p, p, p, p, p, i, p]
                 bwd = getattr(lib, f"gru_backward_{suffix}")
-                bwd.argtypes = [i, i, i, i, p, p, p, p, p, p, p]
+                bwd.argtypes = [i, i, i, i, p, p, p, p, p, p, p, p]
                 fwd.restype = bwd.restype = i
         except (OSError, RuntimeError, subprocess.SubprocessError) as exc:
             warnings.warn(f"agent.cgru: the compiled GRU kernel is unavailable ({exc}); "
@@ -103,36 +103,51 @@ def supports(*tensors: torch.Tensor) -> bool:
     return len(dtypes) == 1 and dtypes.pop() in _SUFFIX and all(t.device.type == "cpu" for t in tensors)
 
 
-def _ptr(t: torch.Tensor) -> ctypes.c_void_p:
-    return ctypes.c_void_p(t.data_ptr())
+def _ptr(t: torch.Tensor | None) -> ctypes.c_void_p:
+    return ctypes.c_void_p(None if t is None else t.data_ptr())
+
+
+def _lengths(lengths: torch.Tensor | None, b: int, length: int) -> torch.Tensor | None:
+    """``lengths`` as the kernel reads them: contiguous int32 (B,), each in 0..L; None: all L."""
+    if lengths is None:
+        return None
+    lengths = lengths.to(torch.int32).contiguous()
+    if lengths.shape != (b,) or int(lengths.min()) < 0 or int(lengths.max()) > length:
+        raise ValueError(f"lengths must be ({b},) steps in 0..{length}; got shape {tuple(lengths.shape)}")
+    return lengths
 
 
 def forward(lib: ctypes.CDLL, gi: torch.Tensor, w_hh: torch.Tensor, b_hh: torch.Tensor,
-            save_stacks: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """hs (S, B, L, D) and the saved gates (K, B, L, 4D) of the first ``save_stacks`` stacks."""
+            save_stacks: int, lengths: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """hs (S, B, L, D) and the saved gates (K, B, L, 4D) of the first ``save_stacks`` stacks;
+    ``lengths`` (B,): each row's steps, the rest skipped (zeros), or None for all."""
     gi, w_hh, b_hh = gi.contiguous(), w_hh.contiguous(), b_hh.contiguous()
     s, b, length, three_d = gi.shape
     d = three_d // 3
     out = gi.new_empty(s, b, length, d)
     gates = gi.new_empty(save_stacks, b, length, 4 * d)
+    lengths = _lengths(lengths, b, length)
     rc = getattr(lib, f"gru_forward_{_SUFFIX[gi.dtype]}")(
-        s, b, length, d, _ptr(gi), _ptr(w_hh), _ptr(b_hh), _ptr(out), _ptr(gates), save_stacks)
+        s, b, length, d, _ptr(gi), _ptr(w_hh), _ptr(b_hh), _ptr(out), _ptr(gates), save_stacks, _ptr(lengths))
     if rc:
         raise MemoryError("agent/gru_kernel.c: gru_forward could not allocate its work space")
     return out, gates
 
 
 def backward(lib: ctypes.CDLL, grad_out: torch.Tensor, out: torch.Tensor, gates: torch.Tensor,
-             w_hh: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Gradients of the first K = len(gates) stacks: d gi (K, B, L, 3D), d W_hh (K, 3D, D), d b_hh (K, 3D)."""
+             w_hh: torch.Tensor, lengths: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Gradients of the first K = len(gates) stacks: d gi (K, B, L, 3D), d W_hh (K, 3D, D), d b_hh (K, 3D)
+    (``lengths`` as ``forward`` had them)."""
     k, b, length, four_d = gates.shape
     d = four_d // 4
     grad_out, out, w_hh = grad_out[:k].contiguous(), out[:k].contiguous(), w_hh[:k].contiguous()
     dgi = out.new_empty(k, b, length, 3 * d)
     dw = out.new_empty(k, 3 * d, d)
     db = out.new_empty(k, 3 * d)
+    lengths = _lengths(lengths, b, length)
     rc = getattr(lib, f"gru_backward_{_SUFFIX[out.dtype]}")(
-        k, b, length, d, _ptr(grad_out), _ptr(out), _ptr(gates), _ptr(w_hh), _ptr(dgi), _ptr(dw), _ptr(db))
+        k, b, length, d, _ptr(grad_out), _ptr(out), _ptr(gates), _ptr(w_hh), _ptr(dgi), _ptr(dw), _ptr(db),
+        _ptr(lengths))
     if rc:
         raise MemoryError("agent/gru_kernel.c: gru_backward could not allocate its work space")
     return dgi, dw, db

@@ -10,6 +10,8 @@
  *   out    (S, B, L, D)  h_t
  *   gates  (K, B, L, 4D) r, z, n and gh_n = (W_hh h_{t-1} + b_hh)_n of the first K stacks
  *                        (saved by the forward pass for the backward pass; K may be 0)
+ *   len    (B,) int32 or NULL: the steps of each row (its real tokens); the steps after them are
+ *          skipped: their outputs, saved gates and input gradients are zeros (NULL: all L steps)
  * Forward per step:  gh = b + W h;  r = sig(gi_r + gh_r);  z = sig(gi_z + gh_z);
  *                    n = tanh(gi_n + r gh_n);  h = n + z (h - n).
  * Backward, for the first K stacks, given dL/d out: dgi (K, B, L, G), dW (K, G, D), db (K, G).
@@ -45,7 +47,7 @@ static inline double tanh_f64(double x) { return tanh(x); }
 #define DEFINE_GRU(T, SUFFIX)                                                                        \
 static inline __attribute__((always_inline))                                                         \
 int forward_##SUFFIX(int S, int B, int L, const int D, const T *gi, const T *w, const T *bias,       \
-                     T *out, T *gates, int K) {                                                      \
+                     T *out, T *gates, int K, const int32_t *len) {                                  \
     const int G = 3 * D;                                                                             \
     T *wt = (T *)malloc(sizeof(T) * (size_t)D * G);  /* W^T of one stack: (D, G) */                  \
     T *gh = (T *)malloc(sizeof(T) * (size_t)B * G);  /* (B, G) */                                    \
@@ -59,6 +61,7 @@ int forward_##SUFFIX(int S, int B, int L, const int D, const T *gi, const T *w, 
         memset(h, 0, sizeof(T) * (size_t)B * D);                                                     \
         for (int t = 0; t < L; ++t) {                                                                \
             for (int b = 0; b < B; ++b) {                                                            \
+                if (len && t >= len[b]) continue;  /* past the row's end: see the loop below */      \
                 T *ghb = gh + (size_t)b * G;                                                         \
                 const T *restrict hb = h + (size_t)b * D;                                            \
                 for (int k = 0; k < G; ++k) ghb[k] = bs[k];                                          \
@@ -75,6 +78,11 @@ int forward_##SUFFIX(int S, int B, int L, const int D, const T *gi, const T *w, 
                 T *restrict hb = h + (size_t)b * D;                                                  \
                 T *restrict o = out + row * D;                                                       \
                 T *restrict sv = s < K ? gates + row * 4 * D : NULL; /* unswitched by -O3 */         \
+                if (len && t >= len[b]) {                                                            \
+                    memset(o, 0, sizeof(T) * (size_t)D);                                             \
+                    if (sv) memset(sv, 0, sizeof(T) * (size_t)4 * D);                                \
+                    continue;                                                                        \
+                }                                                                                    \
                 for (int j = 0; j < D; ++j) {                                                        \
                     const T r = sig_##SUFFIX(g[j] + ghb[j]);                                         \
                     const T z = sig_##SUFFIX(g[D + j] + ghb[D + j]);                                 \
@@ -93,7 +101,7 @@ int forward_##SUFFIX(int S, int B, int L, const int D, const T *gi, const T *w, 
                                                                                                      \
 static inline __attribute__((always_inline))                                                         \
 int backward_##SUFFIX(int K, int B, int L, const int D, const T *grad_out, const T *out,             \
-                      const T *gates, const T *w, T *dgi, T *dw, T *db) {                            \
+                      const T *gates, const T *w, T *dgi, T *dw, T *db, const int32_t *len) {        \
     const int G = 3 * D;                                                                             \
     T *dh = (T *)malloc(sizeof(T) * (size_t)D);                                                      \
     T *dgh = (T *)malloc(sizeof(T) * (size_t)G);                                                     \
@@ -108,7 +116,10 @@ int backward_##SUFFIX(int K, int B, int L, const int D, const T *grad_out, const
         T *dbs = db + (size_t)s * G;                                                                 \
         for (int b = 0; b < B; ++b) {                                                                \
             memset(dh, 0, sizeof(T) * D);                                                            \
-            for (int t = L - 1; t >= 0; --t) {                                                       \
+            const int lb = len ? len[b] : L;                                                         \
+            for (int t = lb; t < L; ++t)  /* past the row's end: nothing flows back */               \
+                memset(dgi + (((size_t)s * B + b) * L + t) * G, 0, sizeof(T) * (size_t)G);           \
+            for (int t = lb - 1; t >= 0; --t) {                                                      \
                 const size_t row = ((size_t)s * B + b) * L + t;                                      \
                 const T *restrict go = grad_out + row * D;                                           \
                 const T *restrict sv = gates + row * 4 * D;                                          \
@@ -141,14 +152,14 @@ int backward_##SUFFIX(int K, int B, int L, const int D, const T *grad_out, const
                                                                                                      \
 /* D = 32 (the agent's embedding size) gets its own copy with the size known at compile time */      \
 int gru_forward_##SUFFIX(int S, int B, int L, int D, const T *gi, const T *w, const T *bias,         \
-                         T *out, T *gates, int K) {                                                  \
-    if (D == 32) return forward_##SUFFIX(S, B, L, 32, gi, w, bias, out, gates, K);                   \
-    return forward_##SUFFIX(S, B, L, D, gi, w, bias, out, gates, K);                                 \
+                         T *out, T *gates, int K, const int32_t *len) {                              \
+    if (D == 32) return forward_##SUFFIX(S, B, L, 32, gi, w, bias, out, gates, K, len);              \
+    return forward_##SUFFIX(S, B, L, D, gi, w, bias, out, gates, K, len);                            \
 }                                                                                                    \
 int gru_backward_##SUFFIX(int K, int B, int L, int D, const T *grad_out, const T *out,               \
-                          const T *gates, const T *w, T *dgi, T *dw, T *db) {                        \
-    if (D == 32) return backward_##SUFFIX(K, B, L, 32, grad_out, out, gates, w, dgi, dw, db);        \
-    return backward_##SUFFIX(K, B, L, D, grad_out, out, gates, w, dgi, dw, db);                      \
+                          const T *gates, const T *w, T *dgi, T *dw, T *db, const int32_t *len) {    \
+    if (D == 32) return backward_##SUFFIX(K, B, L, 32, grad_out, out, gates, w, dgi, dw, db, len);   \
+    return backward_##SUFFIX(K, B, L, D, grad_out, out, gates, w, dgi, dw, db, len);                 \
 }
 
 DEFINE_GRU(float, f32)

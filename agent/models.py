@@ -104,7 +104,7 @@ class TextEncoding(NamedTuple):
     """An instruction batch run through ``InstructionEncoder``; reusable for any observation
     batch with the same instructions (e.g. s and s' of a transition)."""
 
-    states: torch.Tensor  # (B, L', D) GRU states H
+    states: torch.Tensor  # (B, L', D) GRU states H (zeros past each row's last token)
     valid: torch.Tensor  # (B, L') bool, real tokens
     final: torch.Tensor  # (B, D) state at each row's last token
 
@@ -209,10 +209,12 @@ def encode_instructions(encoders: list[InstructionEncoder], tokens: torch.Tensor
         # differentiate up to the last encoder whose weights train (a target net's need no gradient)
         trains = [any(p.requires_grad for p in enc.parameters()) for enc in encoders]
         upto = max((i + 1 for i, t in enumerate(trains) if t), default=len(encoders))
-        hs = gru_recurrence(torch.stack(xs), *w, grad_stacks=per_dir * upto).unbind(0)
+        hs = gru_recurrence(torch.stack(xs), *w, grad_stacks=per_dir * upto, lengths=lengths).unbind(0)
         states = [(hs[per_dir * i], hs[per_dir * i + 1] if bidirectional else None) for i in range(len(encoders))]
-    else:
-        states = [(enc.gru(e)[0], enc.gru_backward(torch.gather(e, 1, idx))[0] if bidirectional else None)
+    else:  # (the states past each row's end are zeros, as the recurrence returns them)
+        inside = valid[..., None].to(embeds[0].dtype)
+        states = [(enc.gru(e)[0] * inside,
+                   enc.gru_backward(torch.gather(e, 1, idx))[0] * inside if bidirectional else None)
                   for enc, e in zip(encoders, embeds)]
     out = []
     for h, hb in states:

@@ -105,10 +105,11 @@ class _GRUKernel(torch.autograd.Function):
     """``_GRURecurrence`` through the compiled kernel (``agent.cgru``); same shapes and contract."""
 
     @staticmethod
-    def forward(ctx, gi: torch.Tensor, w_hh: torch.Tensor, b_hh: torch.Tensor, grad_stacks: int, lib) -> torch.Tensor:
+    def forward(ctx, gi: torch.Tensor, w_hh: torch.Tensor, b_hh: torch.Tensor, grad_stacks: int, lib,
+                lengths: torch.Tensor | None) -> torch.Tensor:
         save = any(ctx.needs_input_grad)
-        out, gates = cgru.forward(lib, gi, w_hh, b_hh, grad_stacks if save else 0)
-        ctx.lib, ctx.total = lib, gi.shape[0]
+        out, gates = cgru.forward(lib, gi, w_hh, b_hh, grad_stacks if save else 0, lengths)
+        ctx.lib, ctx.total, ctx.lengths = lib, gi.shape[0], lengths
         if save:
             ctx.save_for_backward(out, gates, w_hh)
         return out
@@ -117,8 +118,8 @@ class _GRUKernel(torch.autograd.Function):
     @once_differentiable
     def backward(ctx, grad_out: torch.Tensor):
         out, gates, w_hh = ctx.saved_tensors
-        dgi, dw, db = cgru.backward(ctx.lib, grad_out, out, gates, w_hh)
-        return _pad(dgi, ctx.total), _pad(dw, ctx.total), _pad(db, ctx.total), None, None
+        dgi, dw, db = cgru.backward(ctx.lib, grad_out, out, gates, w_hh, ctx.lengths)
+        return _pad(dgi, ctx.total), _pad(dw, ctx.total), _pad(db, ctx.total), None, None, None
 
 
 def _kernel(backend: str | None, *tensors: torch.Tensor):
@@ -147,7 +148,7 @@ def _pad(grad: torch.Tensor, stacks: int) -> torch.Tensor:
 
 def gru_recurrence(x: torch.Tensor, w_ih: torch.Tensor, w_hh: torch.Tensor,
                    b_ih: torch.Tensor, b_hh: torch.Tensor, grad_stacks: int | None = None,
-                   backend: str | None = None) -> torch.Tensor:
+                   backend: str | None = None, lengths: torch.Tensor | None = None) -> torch.Tensor:
     """S stacked single-layer GRUs from a zero state.
 
     Args:
@@ -159,6 +160,9 @@ def gru_recurrence(x: torch.Tensor, w_ih: torch.Tensor, w_hh: torch.Tensor,
             inputs and weights get zero gradients, so it is for stacks that need none.
         backend: ``auto``, ``c`` or ``torch`` (see the module's docstring); default
             ``$KITCHEN_MJ_GRU``, else ``auto``.
+        lengths: (B,) the steps of each row (the rest is padding), or None for all L. The states
+            past a row's end come back as zeros and nothing flows back through them; the compiled
+            kernel skips those steps (a batch of instructions is padded to its longest).
     Returns:
         (S, B, L, D) hidden states at every step.
     """
@@ -170,5 +174,9 @@ def gru_recurrence(x: torch.Tensor, w_ih: torch.Tensor, w_hh: torch.Tensor,
     gi = torch.baddbmm(b_ih[:, None, :], x.reshape(s, b * length, e), w_ih.transpose(1, 2))
     gi = gi.reshape(s, b, length, -1)
     if lib is not None:
-        return _GRUKernel.apply(gi, w_hh, b_hh, grad_stacks, lib)
-    return _GRURecurrence.apply(gi, w_hh, b_hh, grad_stacks)
+        return _GRUKernel.apply(gi, w_hh, b_hh, grad_stacks, lib, lengths)
+    hs = _GRURecurrence.apply(gi, w_hh, b_hh, grad_stacks)
+    if lengths is None:
+        return hs
+    inside = torch.arange(length, device=x.device)[None, :] < lengths.to(x.device)[:, None]  # (B, L)
+    return hs * inside[None, :, :, None].to(hs.dtype)

@@ -46,6 +46,34 @@ def test_stacked_recurrence_matches_nn_gru_outputs_and_gradients(backend, hidden
         torch.testing.assert_close(g, r, rtol=1e-10, atol=1e-12, msg=f"gradient of {name}")
 
 
+@pytest.mark.parametrize("hidden", [7, 32])
+def test_rows_of_different_lengths_match_nn_gru_on_each_rows_own_steps(backend, hidden):
+    """With ``lengths`` each row is its own first steps: states and gradients equal nn.GRU run on
+    the row cut to its length; the states after a row's end are zeros and nothing flows back
+    through them (the compiled kernel skips them), with and without gradients."""
+    torch.manual_seed(3)
+    grus = [nn.GRU(5, hidden, batch_first=True).double() for _ in range(2)]
+    lengths = torch.tensor([6, 1, 4, 3])
+    x = torch.randn(2, 4, 6, 5, dtype=torch.float64, requires_grad=True)
+    weights = torch.randn(2, 4, 6, hidden, dtype=torch.float64)
+    params = [x] + [p for g in grus for p in g.parameters()]
+    inside = (torch.arange(6)[None, :] < lengths[:, None]).double()[None, :, :, None]
+    ref = torch.stack([torch.nn.utils.rnn.pad_sequence(
+        [g(x[i, b: b + 1, : int(n)])[0][0] for b, n in enumerate(lengths)], batch_first=True)
+        for i, g in enumerate(grus)])
+    ref_grads = torch.autograd.grad((ref * weights).sum(), params)
+    stacked = [torch.stack([getattr(g, name) for g in grus]) for name in PARAMS]
+    out = gru_recurrence(x, *stacked, lengths=lengths)
+    grads = torch.autograd.grad((out * weights).sum(), params)
+    torch.testing.assert_close(out, ref, rtol=0, atol=1e-12)
+    assert torch.equal(out * (1 - inside), torch.zeros_like(out))
+    for g, r in zip(grads, ref_grads):
+        torch.testing.assert_close(g, r, rtol=1e-10, atol=1e-12)
+    assert torch.equal(grads[0] * (1 - inside[..., :1]), torch.zeros_like(grads[0]))  # nothing past the ends
+    with torch.no_grad():
+        torch.testing.assert_close(gru_recurrence(x, *stacked, lengths=lengths), ref, rtol=0, atol=1e-12)
+
+
 def test_recurrence_passes_gradcheck(backend):
     torch.manual_seed(1)
     x = torch.randn(2, 3, 4, 2, dtype=torch.float64, requires_grad=True)
