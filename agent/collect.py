@@ -74,14 +74,16 @@ def physics_error(info: dict, i: int) -> str:
     return str(info["physics_error"][i])
 
 
-def store_step(rb: ReplayBuffer, obs_b: dict, actions, reward, terminated, truncated, info: dict) -> None:
-    """Store one vector step. A step that ended its episode on a physics error is taken back
-    (``ReplayBuffer.drop_last``): what it returned shows a broken world, so the episode's last
-    transition is the step before, bootstrapping from the observation the failed step acted on."""
-    rb.add(obs_b, actions, reward, terminated, truncated)
+def store_step(rb: ReplayBuffer, obs_b: dict, actions, reward, terminated, truncated, info: dict,
+               envs=None) -> None:
+    """Store one vector step (of the replay's streams ``envs``, default all). A step that ended
+    its episode on a physics error is taken back (``ReplayBuffer.drop_last``): what it returned
+    shows a broken world, so the episode's last transition is the step before, bootstrapping from
+    the observation the failed step acted on."""
+    rb.add(obs_b, actions, reward, terminated, truncated, envs=envs)
     errors = [i for i in range(len(terminated)) if physics_error(info, i)] if "physics_error" in info else []
     if errors:
-        rb.drop_last(errors)
+        rb.drop_last(errors if envs is None else np.asarray(envs)[errors])
 
 
 def record_physics_error(path: Path, env_steps: int, info: dict, i: int) -> bool:

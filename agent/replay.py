@@ -151,19 +151,20 @@ class ReplayBuffer:
         self.pos[envs] = (self.pos[envs] + 1) % self.segment
         self.count[envs] = np.minimum(self.count[envs] + 1, self.segment)
 
-    def add(self, obs: dict[str, np.ndarray], action, reward, terminated, truncated) -> None:
+    def add(self, obs: dict[str, np.ndarray], action, reward, terminated, truncated, envs=None) -> None:
         """Store one vector step: ``obs`` (batched model inputs, see ``agent.obs``) is the
         observation acted on, and ``action, reward, terminated, truncated`` are the step's
-        (all with leading dim num_envs). The slot after a done is recognised as the ignored
-        autoreset step and never starts a transition."""
-        envs = np.arange(self.num_envs)
+        (all with leading dim num_envs, or len(envs)). ``envs``: the streams these rows are (a
+        group of the envs that steps on its own; default all, in order). The slot after a done is
+        recognised as the ignored autoreset step and never starts a transition."""
+        envs = np.arange(self.num_envs) if envs is None else np.asarray(envs, np.int64).reshape(-1)
         terminated = np.asarray(terminated, np.bool_)
         truncated = np.asarray(truncated, np.bool_)
         self._write(
             envs, obs[self.obs_key], obs["tokens"], obs["objects"], obs["subgoals_done"],
-            action, reward, terminated, truncated, ~self.prev_done, obs.get("action_mask"),
+            action, reward, terminated, truncated, ~self.prev_done[envs], obs.get("action_mask"),
         )
-        self.prev_done = terminated | truncated
+        self.prev_done[envs] = terminated | truncated
 
     def cut(self, next_obs: dict[str, np.ndarray]) -> None:
         """End every stream here: the last stored transition of each env is treated as

@@ -102,7 +102,7 @@ class Trainer:
     def __init__(self, cfg: TrainConfig, given: set[str] = frozenset(), profiler: Profiler | None = None,
                  log=print):
         self.log = log
-        self.prof = profiler or Profiler()
+        self.prof = profiler or Profiler(enabled=True)  # its section times are logged (perf/...)
         checkpoint = None
         if cfg.resume and not cfg.run_name:
             raise SystemExit("--resume needs --run-name (the folder under runs/ to continue)")
@@ -329,6 +329,7 @@ class Trainer:
         bar = tqdm(total=total_budget, initial=min(done_before, total_budget), disable=not cfg.progress,
                    dynamic_ncols=True, unit="step", smoothing=0.05)
         speed = deque(maxlen=64)  # (time, env_steps, updates)
+        shares_from = (time.perf_counter(), dict(prof.totals))  # perf/<section>: shares of the wall time since
         last_losses: dict[str, float] = {}
         start_time = time.time()
         start_steps, start_updates = c["env_steps"], learner.updates
@@ -361,21 +362,18 @@ class Trainer:
                     if c["stage_steps"] == 0:  # where this stage's rows begin, for plot_learning.py --last-stage
                         logger.scalar("charts/stage_start", c["stage"], c["env_steps"])
                     c["stage_evaluated"] = False
-                    envs = make_envs(cfg, stage)
-                    obs, info = envs.reset(seed=int(self.rng.integers(2**31 - 1)))
-                    if not all(str(text).strip() for text in obs["instruction"]):
-                        raise RuntimeError(f"the vector env returned a blank instruction: {obs['instruction']!r}")
-                    self.obs_b = self.model_inputs(obs, info)
-                    autoreset = np.zeros(cfg.num_envs, bool)
-                    ep_return = np.zeros(cfg.num_envs)
-                    ep_length = np.zeros(cfg.num_envs, np.int64)
-                    can_overlap = cfg.overlap and hasattr(envs, "step_async")
-
+                    self.epsilon = linear_schedule(stage_start_e, cfg.end_e, int(cfg.exploration_fraction * budget),
+                                                   c["stage_steps"])
+                    groups = self._start_groups(stage)
                 def run_eval() -> bool:
                     """Evaluates the stage's splits at this env step, once; whether that evaluation is
                     complete (False when Ctrl-C stopped it)."""
                     if cfg.eval_episodes <= 0 or last_eval_step[0] == c["env_steps"]:
                         return True
+                    with prof.section("eval"):
+                        return _evaluate()
+
+                def _evaluate() -> bool:
                     for split, group in eval_splits(cfg, stage):
                         key = (split, group)
                         if key not in eval_envs:
@@ -395,18 +393,39 @@ class Trainer:
                     last_eval_step[0] = c["env_steps"]
                     return True
 
+                # The envs step in their processes while the learner stores what they returned last,
+                # acts on it and updates (EnvGroup keeps what the loop needs of them).
+                k = 0
                 while training and c["stage_steps"] < budget and not stopped():
+                    g = groups[k]
+                    k = (k + 1) % len(groups)
+                    with prof.section("env"):
+                        next_obs, reward, terminated, truncated, info = g.wait()
+                    with prof.section("replay_add"):
+                        store_step(rb, g.obs_b, g.actions, reward, terminated, truncated, info, envs=g.rings)
+                    g.obs_b, g.info = self.model_inputs(next_obs, info), info
+
+                    # Episode bookkeeping; the step after a done was an autoreset step, not a real one.
+                    real = ~g.autoreset
+                    n_real = int(real.sum())
+                    g.ep_return += np.where(real, reward, 0.0)
+                    g.ep_length += real
+                    for i in np.flatnonzero((terminated | truncated) & real):
+                        self._episode_end(info, i, g.ep_return[i], g.ep_length[i], env=int(g.rings[i]))
+                        g.ep_return[i], g.ep_length[i] = 0.0, 0
+                    g.autoreset = terminated | truncated
+
+                    prev_steps = c["env_steps"]
+                    c["env_steps"] += n_real
+                    c["stage_steps"] += n_real
+                    if len(rb) >= learn_after:
+                        c["updates_due"] += n_real * cfg.replay_ratio
+                    else:  # e.g. resumed without its replay, or a stage emptied it
+                        c["updates_due"] = 0.0
                     self.epsilon = epsilon = linear_schedule(stage_start_e, cfg.end_e,
                                                              int(cfg.exploration_fraction * budget), c["stage_steps"])
-                    with prof.section("act"):
-                        env_mask = info.get("action_mask") if cfg.explore_mask == "env" else None
-                        actions = learner.act(to_tensors(self.obs_b, device), epsilon, self.rng, env_mask)
-                    # Step the envs in their processes while the learner updates on what is stored.
-                    with prof.section("env"):
-                        if can_overlap:
-                            envs.step_async(actions)
-                    if len(rb) < learn_after:  # e.g. resumed without its replay, or a stage emptied it
-                        c["updates_due"] = 0.0
+                    if c["stage_steps"] < budget:  # the group's next step, stepping while the learner updates
+                        self._act(g, epsilon)
                     n_updates = int(c["updates_due"])
                     c["updates_due"] -= n_updates
                     for _ in range(n_updates):
@@ -418,30 +437,6 @@ class Trainer:
                         with prof.section("update"):
                             last_losses = learner.update(batch)
                         self.samples += cfg.batch_size
-                    with prof.section("env"):
-                        next_obs, reward, terminated, truncated, info = envs.step_wait() if can_overlap \
-                            else envs.step(actions)
-                    with prof.section("replay_add"):
-                        store_step(rb, self.obs_b, actions, reward, terminated, truncated, info)
-                    next_obs_b = self.model_inputs(next_obs, info)
-
-                    # Episode bookkeeping; the step after a done was an autoreset step, not a real one.
-                    real = ~autoreset
-                    n_real = int(real.sum())
-                    ep_return += np.where(real, reward, 0.0)
-                    ep_length += real
-                    done = (terminated | truncated) & real
-                    for i in np.flatnonzero(done):
-                        self._episode_end(info, i, ep_return[i], ep_length[i])
-                        ep_return[i], ep_length[i] = 0.0, 0
-                    autoreset = terminated | truncated
-                    self.obs_b = next_obs_b
-
-                    prev_steps = c["env_steps"]
-                    c["env_steps"] += n_real
-                    c["stage_steps"] += n_real
-                    if len(rb) >= learn_after:
-                        c["updates_due"] += n_real * cfg.replay_ratio
                     c["updates"] = learner.updates
                     bar.update(n_real)
                     prof.tick(c["env_steps"], learner.updates, self.samples)
@@ -458,6 +453,12 @@ class Trainer:
                         logger.scalar("charts/updates_per_second", ups, step)
                         logger.scalar("charts/samples_per_second", ups * cfg.batch_size, step)
                         logger.scalar("charts/stage", c["stage"], step)
+                        t_now, since = time.perf_counter(), shares_from
+                        for name, total in prof.totals.items():
+                            logger.scalar(f"perf/{name}", (total - since[1].get(name, 0.0)) / max(t_now - since[0], 1e-9),
+                                          step)
+                        shares_from = (t_now, dict(prof.totals))
+                        logger.scalar("charts/replay_instructions", len(rb.token_table), step)  # distinct ones stored
                         if self.recent_success:
                             logger.scalar("charts/success_rate", float(np.mean(self.recent_success)), step)
                             logger.scalar("charts/mean_episode_return", float(np.mean(self.recent_returns)), step)
@@ -475,12 +476,18 @@ class Trainer:
                     if cfg.eval_every > 0 and step // cfg.eval_every != prev_steps // cfg.eval_every:
                         run_eval()
                     if cfg.save_every > 0 and step // cfg.save_every != prev_steps // cfg.save_every:
-                        problem = self.save(self.obs_b)
+                        self.obs_b = self._pending(groups)
+                        with prof.section("save"):
+                            problem = self.save(self.obs_b)
                         if problem:  # the run goes on: room may be made before the next save
                             tqdm.write(f"warning: at env step {step}: {problem}. Training goes on; the next save "
                                        f"(every {cfg.save_every} env steps, and at the end) tries again.",
                                        file=sys.stderr)
 
+                if training:
+                    self.obs_b = self._pending(groups)
+                    for g in groups:  # a step still on its way is not stored: the streams end before it
+                        g.close()
                 if not self.interrupted and (self._stage_done() or not training):  # the stage is finished
                     c["stage_evaluated"] = run_eval()
                     if c["stage_evaluated"] and c["stage"] < len(stages) - 1:
@@ -488,12 +495,41 @@ class Trainer:
                     if training and c["stage"] < len(stages) - 1:
                         rb.cut(self.obs_b)  # the next stage's envs start fresh streams
                         self.obs_b = None
-                if training:
-                    envs.close()
                 for env in eval_envs.values():
                     env.close()
         finally:
             bar.close()
+
+    # ------------------------------------------------------------------ env groups
+    def _start_groups(self, stage: str) -> list["EnvGroup"]:
+        """The stage's training envs, reset, their first step on its way. (One group of envs: two
+        groups stepping in turn, so that one steps while the learner works on the other's step,
+        ran no faster here, 254 against 264 env steps/s: the learner's acting and feature passes
+        cost per call, and there were twice as many calls; docs/speed.md.)"""
+        envs = make_envs(self.cfg, stage)
+        obs, info = envs.reset(seed=int(self.rng.integers(2**31 - 1)))
+        if not all(str(text).strip() for text in obs["instruction"]):
+            raise RuntimeError(f"the vector env returned a blank instruction: {obs['instruction']!r}")
+        g = EnvGroup(envs, np.arange(self.cfg.num_envs), self.cfg.overlap and hasattr(envs, "step_async"))
+        g.obs_b, g.info = self.model_inputs(obs, info), info
+        self._act(g, self.epsilon)
+        return [g]
+
+    def _act(self, g: "EnvGroup", epsilon: float) -> None:
+        """Choose a group's next actions and, with overlap, send them (its envs step meanwhile)."""
+        with self.prof.section("act"):
+            env_mask = g.info.get("action_mask") if self.cfg.explore_mask == "env" else None
+            g.actions = self.learner.act(to_tensors(g.obs_b, self.device), epsilon, self.rng, env_mask)
+        if g.overlap:
+            with self.prof.section("env"):
+                g.envs.step_async(g.actions)
+                g.in_flight = True
+
+    @staticmethod
+    def _pending(groups: list["EnvGroup"]) -> dict:
+        """The observations each env returned last and that are not stored yet, in stream order (a
+        save's pending observations, a cut's bootstrap ones)."""
+        return {k: np.concatenate([g.obs_b[k] for g in groups]) for k in groups[0].obs_b}
 
     def _keep_stage_end(self, stage: str) -> None:
         """The networks at the end of a stage that another follows, as ``checkpoint_<stage>.pt``
@@ -513,7 +549,7 @@ class Trainer:
         except CheckpointWriteError as err:
             tqdm.write(f"warning: the networks at the end of stage {stage} were not kept: {err}", file=sys.stderr)
 
-    def _episode_end(self, info: dict, i: int, ret: float, length: int) -> None:
+    def _episode_end(self, info: dict, i: int, ret: float, length: int, env: int) -> None:
         c, logger = self.counters, self.logger
         success = bool(info["success"][i]) if "success" in info else False
         self.recent_returns.append(ret)
@@ -529,8 +565,37 @@ class Trainer:
             jsonl = self.run_dir / "physics_errors.jsonl"
             record_physics_error(jsonl, c["env_steps"], info, i)
             if c["physics_errors"] <= 10:
-                tqdm.write(f"physics error at env step {c['env_steps']} (env {i}, episode ended): "
+                tqdm.write(f"physics error at env step {c['env_steps']} (env {env}, episode ended): "
                            f"{error}; replay: scripts/replay_episode.py {jsonl}")
+
+
+class EnvGroup:
+    """The training envs (one vector env) with what the loop keeps of them: their streams in the
+    replay (``rings``), their last observations and info, the actions on their way, and their
+    episodes' bookkeeping."""
+
+    def __init__(self, envs, rings: np.ndarray, overlap: bool):
+        self.envs, self.rings, self.overlap = envs, rings, overlap
+        n = len(rings)
+        self.obs_b: dict = {}
+        self.info: dict = {}
+        self.actions = None
+        self.in_flight = False  # a step sent (step_async) and not yet waited for
+        self.autoreset = np.zeros(n, bool)
+        self.ep_return = np.zeros(n)
+        self.ep_length = np.zeros(n, np.int64)
+
+    def wait(self):
+        """The group's step: the one on its way (overlap), or this one, now."""
+        if self.overlap:
+            self.in_flight = False
+            return self.envs.step_wait()
+        return self.envs.step(self.actions)
+
+    def close(self) -> None:
+        if self.in_flight:
+            self.wait()  # the step on its way, dropped
+        self.envs.close()
 
 
 def ReplayBufferFor(cfg: TrainConfig, kitchen_mj, language, store: dict):
