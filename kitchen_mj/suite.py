@@ -20,24 +20,29 @@ DEFAULT_SPLIT = {"pickup": "train", "seen": "train", "obj_obj": "obj_obj", "task
 
 
 def load(task: str, split: str | None = None, seed: int | None = None, max_steps: int = 100,
-         rewards: RewardConfig = RewardConfig(), frame_cache: int = 4096) -> "KitchenDmEnv":
+         rewards: RewardConfig = RewardConfig(), frame_cache: int = 4096,
+         instruction: str | None = None) -> "KitchenDmEnv":
     """One task type, with descriptions of `split` (default: "train" for trained types, the
-    type's own held-out split for unseen types)."""
+    type's own held-out split for unseen types), or every episode described by `instruction`
+    (any text: a user's own description of the task)."""
     t = tasks_mod.get_task(task)
     split = DEFAULT_SPLIT[t.tag] if split is None else split
+    if instruction is not None and not isinstance(instruction, str):
+        raise TypeError(f"instruction must be a str or None; got {type(instruction).__name__}")
     core = KitchenCore(split=split, task=t.name, max_steps=max_steps, rewards=rewards, frame_cache=frame_cache)
-    return KitchenDmEnv(core, seed)
+    return KitchenDmEnv(core, seed, instruction=instruction)
 
 
 class KitchenDmEnv(dm_env.Environment):
-    def __init__(self, core: KitchenCore, seed: int | None = None):
+    def __init__(self, core: KitchenCore, seed: int | None = None, instruction: str | None = None):
         self.core = core
         self._rng = np.random.default_rng(seed)
         self._needs_reset = True
+        self.instruction = instruction
         self.last_info: dict = {}
 
     def reset(self) -> dm_env.TimeStep:
-        obs = self.core.reset(self._rng)
+        obs = self.core.reset(self._rng, instruction=self.instruction)
         self._needs_reset = False
         self.last_info = self.core.info()
         return dm_env.restart(self._convert(obs))

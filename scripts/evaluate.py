@@ -5,6 +5,7 @@
     MUJOCO_GL=egl python scripts/evaluate.py --policy random      # the floor
     MUJOCO_GL=egl python scripts/evaluate.py --checkpoint runs/A/checkpoint.pt --epsilon 0.05 --failures
     MUJOCO_GL=egl python scripts/evaluate.py --checkpoint runs/A/checkpoint.pt --weights averaged
+    MUJOCO_GL=egl python scripts/evaluate.py --checkpoint weights/ours.pt --instructions mine.jsonl --json out.json
 
 For each policy: greedy success rate on seen place/slice task types with their training
 descriptions ("seen tasks, seen descriptions") and their held-out ones ("unseen descriptions"),
@@ -14,6 +15,15 @@ training and held-out descriptions. --episodes per task type and column, fixed s
 Each checkpoint gets a row for its online net and, where the run kept one (train.py's
 --average-horizon, on by default), a row for the moving average of its weights; --weights online
 or --weights averaged picks one.
+
+--instructions FILE evaluates your own descriptions instead of Table 3: FILE has one JSON object
+per line, ``{"task": "<task type>", "instruction": "<any text>"}`` (blank lines are skipped); each
+line's task runs --episodes times described by that text, from the same fixed seeds for every line
+(so two descriptions of one task meet the same start poses), and the success of each line, and its
+mean per task type and per split of the task types (pickup, seen, obj_obj, task_obj), are printed
+and written with --json. A file with a line that is not a JSON object, lacks a key, has another key,
+names an unknown task or gives a non-string instruction is refused, every such line named by its
+number, before anything runs.
 
 --epsilon E evaluates a checkpoint's policy epsilon-greedily, as it acts in training (a random
 action among those it considers, with probability E). --failures adds a table of how episodes
@@ -96,6 +106,83 @@ def success_rate(make_act, split: str, tag: str, episodes: int, seed: int, max_s
     return float(np.mean([s for _, s in per_task])), per_task, outcomes
 
 
+INSTRUCTION_KEYS = ("task", "instruction")
+
+
+def read_instructions(path: str) -> list[dict]:
+    """The lines of an --instructions file as [{"line", "task", "instruction", "tag"}]; ValueError
+    naming every bad line (its number and what is wrong) and what a line must be."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            text = f.read()
+    except (OSError, UnicodeDecodeError) as e:
+        raise ValueError(f"--instructions {path}: cannot be read ({getattr(e, 'strerror', None) or e})") from None
+    lines, bad = [], []
+    for n, raw in enumerate(text.splitlines(), start=1):
+        if not raw.strip():
+            continue
+        try:
+            item = json.loads(raw)
+        except json.JSONDecodeError as e:
+            bad.append(f"line {n}: not JSON ({e.msg})")
+            continue
+        if not isinstance(item, dict):
+            bad.append(f"line {n}: a JSON {type(item).__name__}, not an object")
+            continue
+        missing = [k for k in INSTRUCTION_KEYS if k not in item]
+        extra = sorted(set(item) - set(INSTRUCTION_KEYS))
+        if missing or extra:
+            bad.append(f"line {n}: " + "; ".join(([f"no {', '.join(repr(k) for k in missing)}"] if missing else [])
+                                                  + ([f"unknown key(s) {', '.join(map(repr, extra))}"] if extra else [])))
+            continue
+        task, instruction = item["task"], item["instruction"]
+        if not isinstance(instruction, str):
+            bad.append(f"line {n}: the instruction must be a string, got {type(instruction).__name__}")
+            continue
+        try:
+            t = tasks_mod.get_task(task) if isinstance(task, str) else None
+        except (KeyError, ValueError):
+            t = None
+        if t is None:
+            bad.append(f"line {n}: unknown task {task!r}")
+            continue
+        lines.append({"line": n, "task": t.name, "instruction": instruction, "tag": t.tag})
+    if bad:
+        raise ValueError(f"--instructions {path}: " + "; ".join(bad) + ". Each line must be "
+                         '{"task": "<task type>", "instruction": "<any text>"}; task types: '
+                         + ", ".join(t.name for t in tasks_mod.TASKS))
+    if not lines:
+        raise ValueError(f"--instructions {path}: no line to evaluate (one JSON object per line: "
+                         '{"task": "<task type>", "instruction": "<any text>"})')
+    return lines
+
+
+def instruction_rates(make_act, lines: list[dict], episodes: int, seed: int, max_steps: int) -> dict:
+    """Success of each instruction line over ``episodes`` fixed-seed episodes (the same seed for
+    every line), and the means per task type and per split (task tag)."""
+    out = []
+    for item in lines:
+        env = suite.load(item["task"], seed=seed, max_steps=max_steps, instruction=item["instruction"])
+        act, reset = make_act(env)
+        outcomes = dict.fromkeys(OUTCOMES, 0)
+        for _ in range(episodes):
+            reset()
+            outcome, _ = run_episode(env, act)
+            outcomes[outcome] += 1
+        env.close()
+        out.append({**item, "success": outcomes["success"] / episodes, "outcomes": outcomes})
+        print(f"    line {item['line']}: {item['task']}: {out[-1]['success']:.2f}  {item['instruction'][:60]!r}",
+              file=sys.stderr, flush=True)
+
+    def means(key: str) -> dict:
+        groups: dict[str, list[float]] = {}
+        for r in out:
+            groups.setdefault(r[key], []).append(r["success"])
+        return {k: float(np.mean(v)) for k, v in groups.items()}
+
+    return {"lines": out, "per_task": means("task"), "per_split": means("tag")}
+
+
 def policy_factory(kind: str, checkpoint: str | None, seed: int, epsilon: float = 0.0, weights: str = "online"):
     if kind == "expert":
         def make(env):
@@ -137,6 +224,9 @@ def main(argv=None):
                     help="which weights of each checkpoint act, comma-separated rows: online (the learner's "
                          "online net) | averaged (the moving average of its weights that train.py keeps, "
                          "--average-horizon) | auto (both where the checkpoint has an average, else online)")
+    ap.add_argument("--instructions", default=None, metavar="FILE",
+                    help='your own descriptions instead of Table 3: a .jsonl file of {"task": ..., "instruction": ...} '
+                         "lines, each evaluated --episodes times (see the top of this file)")
     ap.add_argument("--failures", action="store_true",
                     help="also print how the episodes ended: success, failed after repeating a state, time-out, other")
     args = ap.parse_args(argv)
@@ -151,6 +241,12 @@ def main(argv=None):
     if not tags or tags - known:
         ap.error(f"--tags takes tags from {', '.join(sorted(known))}; got {args.tags!r}")
     columns = [c for c in COLUMNS if c[2] in tags]
+    lines = None
+    if args.instructions is not None:
+        try:
+            lines = read_instructions(args.instructions)
+        except ValueError as e:
+            ap.error(str(e))
     from agent.checkpoint import CheckpointError, atomic_write, check_writable
     from agent.interrupt import ctrl_c_interrupts
     from agent.policy import checkpoint_weights, parse_weights
@@ -185,6 +281,9 @@ def main(argv=None):
                     label += f" [{ckpt}]"
             except (ValueError, CheckpointError) as e:  # e.g. --weights averaged for a run that kept no average
                 ap.error(str(e))
+            if lines is not None:
+                results[label] = instruction_rates(make, lines, args.episodes, args.seed, args.max_steps)
+                continue
             results[label] = {}
             for col, split, tag in columns:
                 mean, per_task, outcomes = success_rate(make, split, tag, args.episodes, args.seed, args.max_steps)
@@ -194,6 +293,12 @@ def main(argv=None):
         kept = f" ({args.json} is as it was)" if args.json else ""
         print(f"evaluate.py: interrupted; wrote nothing{kept}", file=sys.stderr)
         raise SystemExit(130) from None
+    if lines is not None:
+        print_instruction_results(results, lines, args, time.time() - t0)
+        if args.json:
+            text = json.dumps(results, indent=1).encode()
+            atomic_write(args.json, lambda f: f.write(text), keep_prev=False)
+        return
     cols = [c for c, _, _ in columns]
     print(f"\nTable 3 for kitchen_mj: task success rates ({args.episodes} episodes per task type and "
           f"column, seed {args.seed}, {time.time() - t0:.0f} s)\n")
@@ -216,6 +321,24 @@ def main(argv=None):
     if args.json:
         text = json.dumps(results, indent=1).encode()
         atomic_write(args.json, lambda f: f.write(text), keep_prev=False)
+
+
+def print_instruction_results(results: dict, lines: list[dict], args, seconds: float) -> None:
+    labels = list(results)
+    print(f"\nYour descriptions ({args.instructions}): greedy success, {args.episodes} episodes per line from the "
+          f"same seeds (seed {args.seed}), {seconds:.0f} s\n")
+    print("| line | task | instruction | " + " | ".join(labels) + " |")
+    print("|---|---|---|" + "---|" * len(labels))
+    for k, item in enumerate(lines):
+        text = item["instruction"].replace("|", "\\|")
+        print(f"| {item['line']} | {item['task']} | {text} | "
+              + " | ".join(f"{results[lb]['lines'][k]['success']:.2f}" for lb in labels) + " |")
+    for key, name in (("per_task", "task type"), ("per_split", "split")):
+        groups = list(results[labels[0]][key])
+        print(f"\n| {name} | " + " | ".join(labels) + " |")
+        print("|---|" + "---|" * len(labels))
+        for g in groups:
+            print(f"| {g} | " + " | ".join(f"{results[lb][key][g]:.2f}" for lb in labels) + " |")
 
 
 if __name__ == "__main__":

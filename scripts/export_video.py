@@ -1,5 +1,8 @@
 """Headless MP4 of episodes: the 84x84 egocentric view (upscaled) beside the larger video camera,
 with the instruction, the subgoal count and each action (and whether it succeeded) on the frame.
+A checkpoint's policy also shows its attention on every frame (``--attention on``, the default for
+it): the instruction's words shaded by the subgoal attention that chose the action, and the object
+the cross-modal attention weighs most (with its weight), outlined in the egocentric view.
 
     MUJOCO_GL=egl python scripts/export_video.py --task "slice bread with knife" --policy expert
     MUJOCO_GL=egl python scripts/export_video.py --task "pickup apple" --policy random --episodes 2
@@ -35,28 +38,57 @@ CAMERAS = ("over_shoulder", "overview", "egocentric")  # the cameras of the kitc
 POLICIES = ("expert", "random", "checkpoint")
 
 
-def compose(ego: np.ndarray, video: np.ndarray, lines: list[tuple[str, tuple]]) -> np.ndarray:
-    """One video frame: egocentric view and video camera side by side, text underneath."""
+def compose(ego: np.ndarray, video: np.ndarray, lines: list[tuple[str, tuple]],
+            words: list[tuple[str, float]] | None = None, outline: np.ndarray | None = None) -> np.ndarray:
+    """One video frame: egocentric view and video camera side by side, text underneath; ``words``
+    (word, weight) are drawn on a row of their own, each on a box shaded by its weight, and
+    ``outline`` (an 84x84 bool mask) is drawn around in the egocentric view."""
     left = cv2.resize(ego, (PANEL, PANEL), interpolation=cv2.INTER_NEAREST)
+    if outline is not None and outline.any():
+        mask = cv2.resize(outline.astype(np.uint8), (PANEL, PANEL), interpolation=cv2.INTER_NEAREST)
+        contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        left = np.ascontiguousarray(left)
+        cv2.drawContours(left, contours, -1, (255, 40, 200), 2)
     top = np.concatenate([left, video], axis=1)
     top = np.pad(top, ((0, 0), (0, -top.shape[1] % 16), (0, 0)), constant_values=245)  # whole macro blocks
-    h = 26 * len(lines) + 12
+    rows = len(lines) + (1 if words is not None else 0)
+    h = 26 * rows + 12
     h += -(top.shape[0] + h) % 16  # codecs want sizes in whole macro blocks
     text = np.full((h, top.shape[1], 3), 245, np.uint8)
+    k = 0
     for k, (line, color) in enumerate(lines):
         cv2.putText(text, line, (10, 26 * k + 26), cv2.FONT_HERSHEY_SIMPLEX, 0.55, color, 1, cv2.LINE_AA)
+    if words:
+        shade_words(text, words, 10, 26 * (len(lines)) + 26)
     return np.concatenate([top, text], axis=0)
+
+
+def shade_words(img: np.ndarray, words: list[tuple[str, float]], x: int, y: int) -> None:
+    """Words from (x, y) (baseline) rightwards, each on a box from white to orange by its weight
+    (relative to the largest), wrapping nothing: what does not fit is cut."""
+    top = max((w for _, w in words), default=0.0) or 1.0
+    for word, w in words:
+        (tw, th), base = cv2.getTextSize(word, cv2.FONT_HERSHEY_SIMPLEX, 0.5, 1)
+        if x + tw + 4 > img.shape[1]:
+            break
+        a = float(w) / top
+        color = tuple(int(255 - a * (255 - c)) for c in (255, 140, 0))  # white .. orange (RGB)
+        cv2.rectangle(img, (x - 2, y - th - 4), (x + tw + 2, y + base), color, -1)
+        cv2.putText(img, word, (x, y), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (20, 20, 20), 1, cv2.LINE_AA)
+        x += tw + 8
 
 
 def make_policy(kind: str, core: KitchenCore, rng: np.random.Generator, checkpoint: str | None,
                 weights: str = "auto"):
-    """(reset, act, label) of the policy that acts; the label names it in the summary line (a
-    checkpoint's with the weights that act, which ``auto`` resolves)."""
+    """(reset, act, label, attention) of the policy that acts; the label names it in the summary
+    line (a checkpoint's with the weights that act, which ``auto`` resolves); ``attention()`` is
+    what the last action attended to (None for policies without attention)."""
     if kind == "expert":
         expert = Expert(core)
-        return expert.reset, lambda obs, info: expert.act(), "expert"
+        return expert.reset, lambda obs, info: expert.act(), "expert", lambda: None
     if kind == "random":
-        return (lambda: None), lambda obs, info: int(rng.choice(np.flatnonzero(info["action_mask"]))), "random"
+        return ((lambda: None), lambda obs, info: int(rng.choice(np.flatnonzero(info["action_mask"]))), "random",
+                lambda: None)
     if kind == "checkpoint":
         if not checkpoint:
             raise SystemExit("--policy checkpoint needs --checkpoint PATH")
@@ -69,7 +101,7 @@ def make_policy(kind: str, core: KitchenCore, rng: np.random.Generator, checkpoi
             policy = GreedyPolicy.from_checkpoint(checkpoint, weights=weights)
         except (CheckpointError, ValueError) as e:
             raise SystemExit(f"export_video.py: {e}") from None
-        return policy.reset, policy.act, f"checkpoint ({policy.meta['weights']} weights)"
+        return policy.reset, policy.act, f"checkpoint ({policy.meta['weights']} weights)", lambda: policy.last_attention
     raise SystemExit(f"unknown --policy {kind!r}; choose expert, random or checkpoint")
 
 
@@ -140,6 +172,9 @@ def main(argv=None):
     ap.add_argument("--max-steps", type=at_least(1), default=100)
     ap.add_argument("--instruction", default=None, help="your own description of the task")
     ap.add_argument("--camera", default="over_shoulder", choices=CAMERAS, help=" | ".join(CAMERAS))
+    ap.add_argument("--attention", default="on", choices=("on", "off"),
+                    help="with --policy checkpoint, show its attention on every frame (words shaded by the subgoal "
+                         "attention, the most attended object named and outlined)")
     ap.add_argument("--fps", type=at_least(1), default=4, help="frames per second (each action is one frame)")
     ap.add_argument("--out", default=None, help="MP4 path (default videos/<task>_<policy>.mp4)")
     args = ap.parse_args(argv)
@@ -168,13 +203,35 @@ def main(argv=None):
           f"success {wins}/{args.episodes}, steps {[n for _, n, _ in summary]}")
 
 
+def attention_overlay(core: KitchenCore, obs: dict, att: dict):
+    """(words with their text attention, the outline of the most attended object in view, a line
+    naming it) of a checkpoint policy's last action."""
+    from kitchen_mj import OBJECTS, language
+
+    words = None
+    if att.get("text") is not None:
+        tokens = language.tokenize(core.instruction)[: language.MAX_TOKENS] or ["<unk>"]
+        words = list(zip(tokens, att["text"][: len(tokens)]))
+    objects = att.get("objects")
+    if objects is None:
+        return words, None, "attention: text only (this model has no cross-modal attention)"
+    visible = [int(o) for o in obs["objects"] if o]
+    if not visible or objects[-1] >= max(objects[: len(visible)]):
+        return words, None, f"attends to: no object ({objects[-1]:.2f})"
+    k = int(np.argmax(objects[: len(visible)]))
+    oid = visible[k]
+    name = {o.id: o.name for o in OBJECTS}[oid]
+    return words, core.sim.frame().ids == oid, f"attends to: {name} ({objects[k]:.2f}; no object {objects[-1]:.2f})"
+
+
 def record(args, task, path: Path) -> tuple[list[tuple[bool, int, float]], str]:
     """Simulate the episodes and write their video to ``path``; (per episode (success, steps,
     return), the policy's label)."""
     split = task.home_split
     core = KitchenCore(split=split, task=task.name, max_steps=args.max_steps)
     rng = np.random.default_rng(args.seed)
-    reset_policy, act, label = make_policy(args.policy, core, rng, args.checkpoint, args.weights)
+    reset_policy, act, label, attention = make_policy(args.policy, core, rng, args.checkpoint, args.weights)
+    show = args.attention == "on"
     camera = VideoCamera(core.sim, PANEL, 480)
     writer = imageio.get_writer(path, fps=args.fps, codec="libx264", quality=8, macro_block_size=16)
     summary = []
@@ -186,21 +243,30 @@ def record(args, task, path: Path) -> tuple[list[tuple[bool, int, float]], str]:
             head = textwrap.wrap(f'"{core.instruction}"', 95)[:2]
             total, last = 0.0, ("start", (60, 60, 60))
             while True:
+                a = None if core.done else act(obs, info)  # first, so the frame shows what chose it
                 lines = [(h, (20, 20, 20)) for h in head]
                 lines.append((f"episode {ep + 1}  step {core.steps}  subgoals {int(obs['subgoals_done'])}/"
                               f"{task.num_subgoals}  return {total:+.2f}", (60, 60, 60)))
+                att = attention() if show and a is not None else None
+                if att:
+                    words, outline, focus = attention_overlay(core, obs, att)
+                elif show and args.policy == "checkpoint":  # the last frame: no action, keep the layout
+                    words, outline, focus = [], None, ""
+                else:
+                    words, outline, focus = None, None, None
+                if focus is not None:
+                    lines.append((focus, (150, 20, 130)))
                 lines.append(last)
-                writer.append_data(compose(obs["rgb"], camera.render(args.camera), lines))
+                writer.append_data(compose(obs["rgb"], camera.render(args.camera), lines, words, outline))
                 if core.done:
                     break
-                a = act(obs, info)
                 obs, reward, term, trunc, info = core.step(a)
                 total += reward
                 ok = "ok" if info["action_ok"] else f"failed: {info['reason']}"
                 last = (f"{info['action']} -> {ok}" + ("   SUCCESS" if info["success"] else ""),
                         (0, 130, 0) if info["action_ok"] else (200, 0, 0))
             for _ in range(args.fps):  # hold the last frame for a second
-                writer.append_data(compose(obs["rgb"], camera.render(args.camera), lines[:-1] + [last]))
+                writer.append_data(compose(obs["rgb"], camera.render(args.camera), lines[:-1] + [last], words, outline))
             summary.append((info.get("success", False), core.steps, total))
     finally:
         writer.close()

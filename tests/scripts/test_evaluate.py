@@ -213,9 +213,48 @@ def test_export_video_of_a_checkpoint_picks_its_weights(tmp_path):
     spec.loader.exec_module(export_video)
     _, learner = _checkpoint(tmp_path, average_horizon=8)  # the same seed and noise: the same weights
     for ckpt, weights, net in ((path, "auto", learner.averaged), (path, "online", learner.online)):
-        _, act, label = export_video.make_policy("checkpoint", None, np.random.default_rng(0), str(ckpt), weights)
+        _, act, label, _ = export_video.make_policy("checkpoint", None, np.random.default_rng(0), str(ckpt), weights)
         acting = act.__self__.model.state_dict()
         assert all(torch.equal(acting[k], v) for k, v in net.state_dict().items()), (weights, label)
     bad = subprocess.run([*common, "--checkpoint", str(plain), "--weights", "averaged", "--out",
                           str(tmp_path / "x.mp4")], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert bad.returncode != 0 and "has no averaged weights" in bad.stderr, bad.stderr[-2000:]
+
+
+def test_evaluate_instructions_runs_each_line_and_refuses_bad_lines_by_number(tmp_path):
+    """--instructions: every line's task described by its own text (any text), from the same seeds
+    for every line; success per line, per task type and per split, printed and in --json. A file
+    with bad lines is refused, each named by its number, before anything runs."""
+    env = suite.load("pickup apple", seed=3, instruction="Fetch me that shiny red thing, please!")
+    assert str(env.reset().observation["instruction"]) == "Fetch me that shiny red thing, please!"
+    env.close()
+    path, _ = _checkpoint(tmp_path, average_horizon=0)
+    good = tmp_path / "mine.jsonl"
+    good.write_text("\n".join(json.dumps(x) for x in (
+        {"task": "pickup apple", "instruction": "grab the apple"},
+        {"task": "pickup apple", "instruction": "grab the apple"},  # the same line again: the same episodes
+        {"task": "place knife in pot", "instruction": "zzz qqq"},  # words the agent never saw
+    )) + "\n\n")
+    out_json = tmp_path / "res.json"
+    res = subprocess.run([sys.executable, "scripts/evaluate.py", "--checkpoint", str(path), "--instructions", str(good),
+                          "--episodes", "2", "--max-steps", "6", "--json", str(out_json)], cwd=ROOT,
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    (label,) = json.loads(out_json.read_text())
+    r = json.loads(out_json.read_text())[label]
+    assert [x["line"] for x in r["lines"]] == [1, 2, 3]
+    assert r["lines"][0]["outcomes"] == r["lines"][1]["outcomes"] and sum(r["lines"][0]["outcomes"].values()) == 2
+    assert set(r["per_task"]) == {"pickup apple", "place knife in pot"} and set(r["per_split"]) == {"pickup", "task_obj"}
+    assert r["per_task"]["pickup apple"] == pytest.approx(r["lines"][0]["success"])
+    assert "| 3 | place knife in pot | zzz qqq |" in res.stdout
+    bad = tmp_path / "bad.jsonl"
+    bad.write_text('{"task": "pickup apple"}\nnot json\n{"task": "pickup unicorn", "instruction": "x"}\n'
+                   '{"task": "pickup apple", "instruction": 3}\n{"task": "pickup apple", "instruction": "ok"}\n')
+    out_json.unlink()
+    res = subprocess.run([sys.executable, "scripts/evaluate.py", "--checkpoint", str(path), "--instructions", str(bad),
+                          "--json", str(out_json)], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2 and not out_json.exists()
+    for says in ("line 1: no 'instruction'", "line 2: not JSON", "line 3: unknown task 'pickup unicorn'",
+                 "line 4: the instruction must be a string"):
+        assert says in res.stderr, res.stderr[-2000:]
+    assert "line 5" not in res.stderr
