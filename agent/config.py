@@ -69,7 +69,7 @@ class TrainConfig:
     """comma-separated stages, run in order: pickup, place_slice"""
     pickup_steps: int = 250_000
     """env-step budget of the pickup stage"""
-    place_slice_steps: int = 1_250_000
+    place_slice_steps: int = 900_000
     """env-step budget of the place/slice stage"""
     pickup_share: float = 0.2
     """share of the place/slice stage's training episodes that are pickups (their training descriptions, renamed as by --name-swap), so the pickups are not forgotten (0: place/slice tasks only)"""
