@@ -108,6 +108,10 @@ class Trainer:
             raise SystemExit("--resume needs --run-name (the folder under runs/ to continue)")
         if cfg.resume:
             checkpoint = load_checkpoint(Path(cfg.runs_dir) / cfg.run_name / "checkpoint.pt")
+            if checkpoint.get("shipped"):
+                raise SystemExit(f"--resume: {Path(cfg.runs_dir) / cfg.run_name / 'checkpoint.pt'} is shipped weights "
+                                 f"(scripts/export_weights.py: no target net, optimiser or RNG state); resume "
+                                 f"from the training checkpoint it came from, or evaluate it")
             cfg = resumed_config(cfg, {k: v for k, v in checkpoint["config"].items() if k not in RETIRED}, given)
         self.stages = check_config(cfg)
         if not cfg.run_name:

@@ -65,6 +65,13 @@ def test_export_keeps_the_acting_weights_and_drops_the_rest(tmp_path):
     assert record["table3_row"] == {"ours (online)": {"pickup / seen desc": 0.5}}
     import hashlib
     assert record["sha256"] == hashlib.sha256(out.read_bytes()).hexdigest()
+    # nor resumed: train.py names what it is
+    run = tmp_path / "runs" / "shipped"
+    run.mkdir(parents=True)
+    (run / "checkpoint.pt").write_bytes(out.read_bytes())
+    res = subprocess.run([sys.executable, "scripts/train.py", "--resume", "--run-name", "shipped", "--runs-dir",
+                          str(tmp_path / "runs")], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert res.returncode != 0 and "is shipped weights" in res.stderr, res.stderr[-2000:]
     # a shipped file is not exported again, and a bad row file is named
     again = _run(out, "--out", tmp_path / "again.pt")
     assert again.returncode != 0 and "already a shipped file" in again.stderr
