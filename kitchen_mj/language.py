@@ -43,6 +43,7 @@ __all__ = [
     "load_instructions",
     "descriptions",
     "tokenize",
+    "words_read",
     "Vocabulary",
     "default_vocabulary",
     "CHARSET",
@@ -117,6 +118,12 @@ def tokenize(text: str) -> list[str]:
     # NFKC folds compatibility forms (full-width letters, ligatures) first.
     text = _APOSTROPHE_RE.sub("", unicodedata.normalize("NFKC", text).lower())
     return _TOKEN_RE.findall(text)
+
+
+def words_read(text: str) -> list[str]:
+    """The words a model reads of ``text``, one per token position: its tokens up to
+    ``MAX_TOKENS``, or ``["<unk>"]`` for text with no word (what a text attention weighs)."""
+    return tokenize(text)[:MAX_TOKENS] or [UNK_WORD]
 
 
 # --------------------------------------------------------------------------

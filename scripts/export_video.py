@@ -55,7 +55,6 @@ def compose(ego: np.ndarray, video: np.ndarray, lines: list[tuple[str, tuple]],
     h = 26 * rows + 12
     h += -(top.shape[0] + h) % 16  # codecs want sizes in whole macro blocks
     text = np.full((h, top.shape[1], 3), 245, np.uint8)
-    k = 0
     for k, (line, color) in enumerate(lines):
         cv2.putText(text, line, (10, 26 * k + 26), cv2.FONT_HERSHEY_SIMPLEX, 0.55, color, 1, cv2.LINE_AA)
     if words:
@@ -210,7 +209,7 @@ def attention_overlay(core: KitchenCore, obs: dict, att: dict):
 
     words = None
     if att.get("text") is not None:
-        tokens = language.tokenize(core.instruction)[: language.MAX_TOKENS] or ["<unk>"]
+        tokens = language.words_read(core.instruction)
         words = list(zip(tokens, att["text"][: len(tokens)]))
     objects = att.get("objects")
     if objects is None:

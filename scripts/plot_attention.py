@@ -45,10 +45,10 @@ FRAMES = 6  # key frames drawn per episode
 
 
 def words_of(text: str) -> list[str]:
-    """The words the model reads, in order (its tokens, up to MAX_TOKENS; "<unk>" for no word)."""
+    """The words the model reads, in order (``kitchen_mj.language.words_read``)."""
     from kitchen_mj import language
 
-    return language.tokenize(text)[: language.MAX_TOKENS] or ["<unk>"]
+    return language.words_read(text)
 
 
 def text_attention(policy, text: str) -> np.ndarray:
