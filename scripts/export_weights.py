@@ -24,7 +24,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from agent.checkpoint import CheckpointError, atomic_write, check_writable, load_checkpoint  # noqa: E402
+from agent.checkpoint import CheckpointError, CheckpointWriteError, atomic_write, check_writable, load_checkpoint  # noqa: E402
 from agent.policy import WEIGHTS  # noqa: E402
 
 KEPT = ("counters", "config", "model_config", "encoder_weights")  # what acting and the record need
@@ -75,7 +75,7 @@ def main(argv=None) -> int:
     for path in (out, record_path):
         try:
             check_writable(path)
-        except Exception as e:  # noqa: BLE001 - CheckpointWriteError or OSError: either way, say which file
+        except CheckpointWriteError as e:  # names the file and why
             raise SystemExit(f"export_weights: {e}")
 
     import torch
