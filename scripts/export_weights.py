@@ -9,7 +9,7 @@ The file loads wherever a training checkpoint does for acting (``scripts/evaluat
 --checkpoint``, ``export_video.py --policy checkpoint --checkpoint``, ``plot_attention.py``); it
 cannot be resumed. The record (``<out>.json``) holds the source checkpoint, the training command
 (``--command``), the commit this script ran at, the env steps, the sha256 of the file and, with
-``--row`` (an ``evaluate.py --json`` file), the greedy success per column of each weights row.
+``--row`` (an ``evaluate.py --json`` file; repeatable), the greedy success per column of each weights row.
 """
 
 from __future__ import annotations
@@ -60,7 +60,9 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("checkpoint", help="a training checkpoint (runs/<run>/checkpoint.pt)")
     p.add_argument("--out", required=True, help="the file to write (weights/<model>.pt); its record goes to <out>.json")
-    p.add_argument("--row", default="", help="an evaluate.py --json file of this checkpoint: its rows go into the record")
+    p.add_argument("--row", action="append", default=[],
+                   help="an evaluate.py --json file of this checkpoint: its rows go into the record (repeatable: "
+                        "table3.py writes one file per weights row)")
     p.add_argument("--command", default="", help="the command that trained the checkpoint, for the record")
     args = p.parse_args(argv)
     try:
@@ -69,7 +71,14 @@ def main(argv=None) -> int:
         raise SystemExit(f"export_weights: {e}")
     if data.get("shipped"):
         raise SystemExit(f"export_weights: {args.checkpoint} is already a shipped file; give the training checkpoint")
-    row = read_row(args.row) if args.row else None
+    row = None
+    for path in args.row:
+        rows = read_row(path)
+        twice = sorted(set(rows) & set(row or {}))
+        if twice:
+            raise SystemExit(f"export_weights: --row {path} repeats the row(s) {', '.join(map(repr, twice))} "
+                             f"of an earlier --row; give each weights row once")
+        row = {**(row or {}), **rows}
     out = Path(args.out)
     record_path = out.with_name(out.name + ".json")
     for path in (out, record_path):

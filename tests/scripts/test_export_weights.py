@@ -49,8 +49,10 @@ def test_export_keeps_the_acting_weights_and_drops_the_rest(tmp_path):
     src, learner = _training_checkpoint(tmp_path)
     row = tmp_path / "eval.json"
     row.write_text(json.dumps({"ours (online)": {"pickup / seen desc": {"success": 0.5, "per_task": {}}}}))
+    row2 = tmp_path / "eval_averaged.json"  # table3.py keeps each weights row in a file of its own
+    row2.write_text(json.dumps({"ours (averaged)": {"pickup / seen desc": {"success": 0.75, "per_task": {}}}}))
     out = tmp_path / "ours.pt"
-    res = _run(src, "--out", out, "--row", row, "--command", "scripts/train.py --seed 1")
+    res = _run(src, "--out", out, "--row", row, "--row", row2, "--command", "scripts/train.py --seed 1")
     assert res.returncode == 0, res.stderr[-2000:]
     data = load_checkpoint(out)
     assert set(data["learner"]) == {"online", "averaged"} and data["rng"] == {} and data["shipped"] is True
@@ -62,7 +64,8 @@ def test_export_keeps_the_acting_weights_and_drops_the_rest(tmp_path):
     record = json.loads((tmp_path / "ours.pt.json").read_text())
     assert record["env_steps"] == 1234 and record["weights"] == ["online", "averaged"]
     assert record["command"] == "scripts/train.py --seed 1" and record["mode"] == "frozen"
-    assert record["table3_row"] == {"ours (online)": {"pickup / seen desc": 0.5}}
+    assert record["table3_row"] == {"ours (online)": {"pickup / seen desc": 0.5},
+                                    "ours (averaged)": {"pickup / seen desc": 0.75}}
     import hashlib
     assert record["sha256"] == hashlib.sha256(out.read_bytes()).hexdigest()
     # nor resumed: train.py names what it is
@@ -79,6 +82,9 @@ def test_export_keeps_the_acting_weights_and_drops_the_rest(tmp_path):
     bad.write_text("[1, 2]")
     res = _run(src, "--out", tmp_path / "x.pt", "--row", bad)
     assert res.returncode != 0 and "bad.json is not an evaluate.py --json file" in res.stderr
+    assert not (tmp_path / "x.pt").exists()
+    res = _run(src, "--out", tmp_path / "x.pt", "--row", row, "--row", row)  # one row given twice
+    assert res.returncode != 0 and "repeats the row(s) 'ours (online)'" in res.stderr, res.stderr[-2000:]
     assert not (tmp_path / "x.pt").exists()
 
 
