@@ -29,13 +29,17 @@ number, before anything runs.
 action among those it considers, with probability E). --failures adds a table of how episodes
 ended: success; "repeat", a failure in which the agent came back to a state it had been in (its
 pose and the world): a greedy policy, which acts on what it sees alone, then goes round the same
-loop until the time limit; a time-out without that; and anything else (a physics error). The
-JSON output has these counts for every column.
+loop until the time limit; a time-out without that; and anything else (a physics error); then how
+far the failed episodes got (how many subgoals they had done) and, per task type, which
+interactions took effect in them (e.g. "pickup(butterknife) > slice(apple)"). The JSON output has
+the outcome counts of every column ("outcomes") and each failed episode's trace ("failed": per
+task type, [{"subgoals": n, "done": [...]}]).
 """
 
 from __future__ import annotations
 
 import argparse
+import collections
 import json
 import os
 import sys
@@ -47,7 +51,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-from kitchen_mj import suite, tasks as tasks_mod  # noqa: E402
+from kitchen_mj import NUM_NAV, suite, tasks as tasks_mod  # noqa: E402
 from kitchen_mj.expert import Expert  # noqa: E402
 
 # (column, split of descriptions, task tag)
@@ -64,21 +68,28 @@ COLUMNS = (
 OUTCOMES = ("success", "repeat", "timeout", "other")
 
 
-def run_episode(env, act) -> tuple[str, int]:
+def run_episode(env, act, trace: dict | None = None) -> tuple[str, int]:
     """One episode; its outcome (one of OUTCOMES) and its length in steps. A state is the agent's
     pose and the world's changes since reset (what the sim's frame cache keys frames by), which
-    fix everything a policy observes."""
+    fix everything a policy observes. A ``trace`` dict is filled with how far the episode got: the
+    most subgoals it had done (``subgoals``) and the interactions that took effect, in order
+    (``done``, e.g. ["pickup(knife)", "slice(apple)"])."""
     ts = env.reset()
     sim = env.core.sim
     seen = {(sim.pose, sim.history)}
-    repeated, steps = False, 0
+    repeated, steps, done = False, 0, []
     while not ts.last():
-        ts = env.step(act(ts.observation, env.last_info))
+        a = act(ts.observation, env.last_info)
+        ts = env.step(a)
         steps += 1
         state = (sim.pose, sim.history)
         repeated = repeated or state in seen
         seen.add(state)
+        if a >= NUM_NAV and env.last_info.get("action_ok"):
+            done.append(env.last_info["action"])
     info = env.last_info
+    if trace is not None:
+        trace.update(subgoals=int(info["subgoals_best"]), done=done)
     if info["success"]:
         return "success", steps
     if repeated:
@@ -86,10 +97,12 @@ def run_episode(env, act) -> tuple[str, int]:
     return ("timeout" if steps >= env.core.max_steps else "other"), steps
 
 
-def success_rate(make_act, split: str, tag: str, episodes: int, seed: int, max_steps: int) -> tuple[float, list, dict]:
-    """Mean success over the tag's task types (``episodes`` each), per-task success, and the
-    outcome counts of all its episodes."""
-    per_task, outcomes = [], dict.fromkeys(OUTCOMES, 0)
+def success_rate(make_act, split: str, tag: str, episodes: int, seed: int,
+                 max_steps: int) -> tuple[float, list, dict, dict]:
+    """Mean success over the tag's task types (``episodes`` each), per-task success, the outcome
+    counts of all its episodes, and per task type the traces of its failed episodes (``run_episode``'s
+    ``trace``: how many subgoals were done, and which interactions took effect)."""
+    per_task, outcomes, failed = [], dict.fromkeys(OUTCOMES, 0), {}
     for t in tasks_mod.TASKS:
         if t.tag != tag:
             continue
@@ -98,12 +111,63 @@ def success_rate(make_act, split: str, tag: str, episodes: int, seed: int, max_s
         wins = 0
         for _ in range(episodes):
             reset()
-            outcome, _ = run_episode(env, act)
+            trace = {}
+            outcome, _ = run_episode(env, act, trace)
             outcomes[outcome] += 1
             wins += outcome == "success"
+            if outcome != "success":
+                failed.setdefault(t.name, []).append(trace)
         per_task.append((t.name, wins / episodes))
         env.close()
-    return float(np.mean([s for _, s in per_task])), per_task, outcomes
+    return float(np.mean([s for _, s in per_task])), per_task, outcomes, failed
+
+
+def folded(done: list[str]) -> str:
+    """A trace's interactions as text, a repeated run folded: "pickup(knife) > place(counter)" and
+    then "[pickup(knife) > place(counter)] x12" for the same pair done twelve times over."""
+    out, i = [], 0
+    while i < len(done):
+        best = (1, 1)  # (period, repeats)
+        for period in range(1, 5):
+            unit, k = done[i:i + period], 1
+            while len(unit) == period and done[i + k * period:i + (k + 1) * period] == unit:
+                k += 1
+            if k > 1 and k * period > best[0] * best[1]:
+                best = (period, k)
+        period, k = best
+        unit = " > ".join(done[i:i + period])
+        out.append(f"[{unit}] x{k}" if k > 1 else unit)
+        i += period * k
+    return " > ".join(out) or "nothing"
+
+
+def print_failure_traces(results: dict, cols: list[str]) -> None:
+    """--failures: how far the failed episodes got (subgoals done) per column, and per task type
+    the commonest interaction sequences of its failed episodes."""
+    print("\nFailed episodes by subgoals done before the end (fractions of each column's failed episodes: "
+          "none / one / two or more)\n")
+    print("| model | " + " | ".join(cols) + " |")
+    print("|---|" + "---|" * len(cols))
+    for label, r in results.items():
+        cells = []
+        for c in cols:
+            traces = [tr for trs in r[c]["failed"].values() for tr in trs]
+            if not traces:
+                cells.append("no failures")
+                continue
+            k = [tr["subgoals"] for tr in traces]
+            cells.append(" / ".join(f"{f:.2f}" for f in (k.count(0) / len(k), k.count(1) / len(k),
+                                                         sum(x >= 2 for x in k) / len(k))))
+        print(f"| {label} | " + " | ".join(cells) + " |")
+    for label, r in results.items():
+        print(f"\n{label}: the failed episodes of each task type, by the interactions that took effect "
+              "(commonest first; \"nothing\": only navigation or refused interactions)")
+        for c in cols:
+            for task, traces in r[c]["failed"].items():
+                seqs = collections.Counter(folded(tr["done"]) for tr in traces)
+                common = "; ".join(f"{n}x {seq}" for seq, n in seqs.most_common(3))
+                more = f"; {len(seqs) - 3} other sequences" if len(seqs) > 3 else ""
+                print(f"  {c}: {task}: {len(traces)} failed: {common}{more}")
 
 
 INSTRUCTION_KEYS = ("task", "instruction")
@@ -286,8 +350,10 @@ def main(argv=None):
                 continue
             results[label] = {}
             for col, split, tag in columns:
-                mean, per_task, outcomes = success_rate(make, split, tag, args.episodes, args.seed, args.max_steps)
-                results[label][col] = {"success": mean, "per_task": dict(per_task), "outcomes": outcomes}
+                mean, per_task, outcomes, failed = success_rate(make, split, tag, args.episodes, args.seed,
+                                                                args.max_steps)
+                results[label][col] = {"success": mean, "per_task": dict(per_task), "outcomes": outcomes,
+                                       "failed": failed}
                 print(f"  {label}: {col}: {mean:.2f}", file=sys.stderr, flush=True)
     except KeyboardInterrupt:
         kept = f" ({args.json} is as it was)" if args.json else ""
@@ -318,6 +384,7 @@ def main(argv=None):
                 total = sum(counts.values())
                 cells.append(" / ".join(f"{counts[o] / total:.2f}" for o in OUTCOMES))
             print(f"| {label} | " + " | ".join(cells) + " |")
+        print_failure_traces(results, cols)
     if args.json:
         text = json.dumps(results, indent=1).encode()
         atomic_write(args.json, lambda f: f.write(text), keep_prev=False)

@@ -40,8 +40,34 @@ def test_episode_outcomes_success_repeat_and_timeout():
     env = suite.load("pickup knife", seed=3, max_steps=100)
     env.reset()
     expert = Expert(env.core)
-    outcome, steps = evaluate.run_episode(env, lambda obs, info: expert.act())
+    trace = {}
+    outcome, steps = evaluate.run_episode(env, lambda obs, info: expert.act(), trace)
     assert outcome == "success" and 0 < steps < 100
+    assert trace == {"subgoals": 1, "done": ["pickup(knife)"]}  # navigation is not listed
+    # a two-subgoal task stopped after its first: one subgoal done, the pickup the only interaction
+    env = suite.load("place knife in pot", seed=3, max_steps=60)
+    expert, picked = Expert(env.core), []
+
+    def act(obs, info):  # the expert up to its first interaction (the pickup), then turns on the spot
+        if picked:
+            return TURN_LEFT
+        a = expert.act()
+        if a >= len(NAV_ACTIONS):
+            picked.append(a)
+        return a
+    expert.reset()
+    trace = {}
+    outcome, _ = evaluate.run_episode(env, act, trace)
+    assert outcome in ("repeat", "timeout") and trace == {"subgoals": 1, "done": ["pickup(knife)"]}
+
+
+def test_folded_traces():
+    assert evaluate.folded([]) == "nothing"
+    assert evaluate.folded(["pickup(knife)"]) == "pickup(knife)"
+    loop = ["pickup(knife)", "place(counter)"] * 12
+    assert evaluate.folded(["pickup(spoon)", *loop, "slice(apple)"]) == \
+        "pickup(spoon) > [pickup(knife) > place(counter)] x12 > slice(apple)"
+    assert evaluate.folded(["turn_on(toaster)"] * 3 + ["pickup(pot)"]) == "[turn_on(toaster)] x3 > pickup(pot)"
 
 
 def _policy(epsilon: float, seed: int = 0) -> GreedyPolicy:
@@ -79,13 +105,18 @@ def test_evaluate_failures_table_and_json_outcomes(tmp_path):
          "--max-steps", "20", "--tags", "pickup", "--failures", "--json", str(out_json)],
         cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
-    assert "How the episodes ended" in res.stdout
+    assert "How the episodes ended" in res.stdout and "Failed episodes by subgoals done" in res.stdout
     data = json.loads(out_json.read_text())
     for label, columns in data.items():
         for col, r in columns.items():
             assert set(r["outcomes"]) == set(evaluate.OUTCOMES)
             assert sum(r["outcomes"].values()) == len(r["per_task"])  # one episode per task type
             assert r["outcomes"]["success"] / len(r["per_task"]) == pytest.approx(r["success"])
+            # one trace per failed episode, under its task type
+            assert sum(map(len, r["failed"].values())) == len(r["per_task"]) - r["outcomes"]["success"]
+            assert all(r["per_task"][task] < 1.0 for task in r["failed"])
+            for trace in (tr for trs in r["failed"].values() for tr in trs):
+                assert trace["subgoals"] == 0 and all("(" in d for d in trace["done"])  # pickups: not done
     assert all(r["outcomes"]["success"] == len(r["per_task"]) for r in data["expert (privileged)"].values())
     bad = subprocess.run([sys.executable, "scripts/evaluate.py", "--policy", "random", "--epsilon", "2"],
                          cwd=ROOT, capture_output=True, text=True, timeout=120)
