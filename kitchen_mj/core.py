@@ -123,7 +123,11 @@ class KitchenCore:
             "rgb": f.rgb.copy(),
             "objects": objects,
             "instruction": self.instruction,
-            "subgoals_done": np.int64(self.task.progress(self.sim)),
+            # N_sg as the paper has it: the subgoals rewarded so far (known to the agent from its
+            # rewards), never fewer after one is undone. The physical state's count would send the
+            # agent that puts the object down back to "nothing done" -- a state that looks like a
+            # fresh start, whose pickup pays, though this one will not (an incentive to drop).
+            "subgoals_done": np.int64(self.best),
         }
 
     def info(self, a: int | None = None, res=None, success: bool = False) -> dict:
@@ -131,7 +135,8 @@ class KitchenCore:
             "action_mask": self.sim.action_mask(),
             "task": self.task.name,
             "success": bool(success),
-            "subgoals_best": self.best,
+            "subgoals_best": self.best,  # = the observation's subgoals_done
+            "subgoals_now": int(self.task.progress(self.sim)),  # the subgoals the physical state satisfies
         }
         if res is not None:
             info.update(action=describe_action(a), action_ok=res.ok, reason=res.reason)

@@ -141,7 +141,9 @@ def test_wrong_receptacle_earns_only_the_pickup(make_core, make_expert, rewards)
     assert pays == [("pickup(apple)", pytest.approx(rewards.step + rewards.subgoal, abs=1e-12))]
     name, r, obs, info = steps[-1]
     assert core.sim.is_in(ID["apple"], ID["pot"])
-    assert obs["subgoals_done"] == 0 and not info["success"] and not steps[-1][3].get("physics_error")
+    # N_sg counts the rewarded pickup still; the physical state no longer satisfies it
+    assert obs["subgoals_done"] == 1 and info["subgoals_now"] == 0
+    assert not info["success"] and not steps[-1][3].get("physics_error")
 
 
 def test_each_subgoal_pays_once(make_core, make_expert, rewards):
@@ -152,14 +154,18 @@ def test_each_subgoal_pays_once(make_core, make_expert, rewards):
     first += drive(core, make_expert(core, on_counter), lambda a: a == "place(counter)")
     picks = [s for s in first if s[0] == "pickup(apple)"]
     assert len(picks) == 1 and picks[0][1] == pytest.approx(rewards.step + rewards.subgoal, abs=1e-12)
-    assert picks[0][2]["subgoals_done"] == 1
+    assert picks[0][2]["subgoals_done"] == 1 and picks[0][3]["subgoals_now"] == 1
     assert first[-1][1] == pytest.approx(rewards.step, abs=1e-12)  # putting it down costs only the step
-    assert first[-1][2]["subgoals_done"] == 0 and core.sim.held == 0
+    # N_sg stays 1 (its reward was paid): the state is not a fresh start's, whose pickup would pay
+    assert first[-1][2]["subgoals_done"] == 1 and first[-1][3]["subgoals_now"] == 0 and core.sim.held == 0
+    at = [s[0] for s in first].index("pickup(apple)")
+    assert all(s[2]["subgoals_done"] == 1 for s in first[at:])  # from the pickup on, whatever was done
     # the task's own expert now picks the apple up again (no reward) and places it in the plate
     rest = drive(core, make_expert(core), lambda a: False)
     again = [s for s in rest if s[0] == "pickup(apple)"]
     assert len(again) == 1 and again[0][1] == pytest.approx(rewards.step, abs=1e-12)
     assert again[0][2]["subgoals_done"] == 1 and again[0][3]["subgoals_best"] == 1
+    assert again[0][3]["subgoals_now"] == 1
     assert rest[-1][0] == "place(plate)" and rest[-1][3]["success"]
     assert rest[-1][1] == pytest.approx(rewards.step + rewards.subgoal + rewards.success, abs=1e-12)
     total = sum(s[1] for s in first + rest)
