@@ -33,7 +33,7 @@ loop until the time limit; a time-out without that; and anything else (a physics
 far the failed episodes got (how many subgoals they had done) and, per task type, which
 interactions took effect in them (e.g. "pickup(butterknife) > slice(apple)"). The JSON output has
 the outcome counts of every column ("outcomes") and each failed episode's trace ("failed": per
-task type, [{"subgoals": n, "done": [...]}]).
+task type, [{"subgoals": n, "done": "pickup(knife) > [place(counter) > pickup(knife)] x9"}]).
 """
 
 from __future__ import annotations
@@ -115,8 +115,8 @@ def success_rate(make_act, split: str, tag: str, episodes: int, seed: int,
             outcome, _ = run_episode(env, act, trace)
             outcomes[outcome] += 1
             wins += outcome == "success"
-            if outcome != "success":
-                failed.setdefault(t.name, []).append(trace)
+            if outcome != "success":  # kept folded: a loop of 90 interactions is one short line
+                failed.setdefault(t.name, []).append({"subgoals": trace["subgoals"], "done": folded(trace["done"])})
         per_task.append((t.name, wins / episodes))
         env.close()
     return float(np.mean([s for _, s in per_task])), per_task, outcomes, failed
@@ -164,7 +164,7 @@ def print_failure_traces(results: dict, cols: list[str]) -> None:
               "(commonest first; \"nothing\": only navigation or refused interactions)")
         for c in cols:
             for task, traces in r[c]["failed"].items():
-                seqs = collections.Counter(folded(tr["done"]) for tr in traces)
+                seqs = collections.Counter(tr["done"] for tr in traces)
                 common = "; ".join(f"{n}x {seq}" for seq, n in seqs.most_common(3))
                 more = f"; {len(seqs) - 3} other sequences" if len(seqs) > 3 else ""
                 print(f"  {c}: {task}: {len(traces)} failed: {common}{more}")

@@ -116,7 +116,7 @@ def test_evaluate_failures_table_and_json_outcomes(tmp_path):
             assert sum(map(len, r["failed"].values())) == len(r["per_task"]) - r["outcomes"]["success"]
             assert all(r["per_task"][task] < 1.0 for task in r["failed"])
             for trace in (tr for trs in r["failed"].values() for tr in trs):
-                assert trace["subgoals"] == 0 and all("(" in d for d in trace["done"])  # pickups: not done
+                assert trace["subgoals"] == 0 and isinstance(trace["done"], str)  # pickups: not done
     assert all(r["outcomes"]["success"] == len(r["per_task"]) for r in data["expert (privileged)"].values())
     bad = subprocess.run([sys.executable, "scripts/evaluate.py", "--policy", "random", "--epsilon", "2"],
                          cwd=ROOT, capture_output=True, text=True, timeout=120)
