@@ -19,6 +19,12 @@ MAX_INSTRUCTION_CHARS = 512
 MAX_SUBGOALS = 2
 
 
+# What the observation means, for files made from it (a training run resumes only on the version
+# it was trained on). 1: subgoals_done was the number of subgoals the physical state satisfied;
+# 2 (2026-12-18): the number reached so far, the paper's N_sg, which never decreases in an episode.
+OBSERVATION_VERSION = 2
+
+
 @dataclasses.dataclass(frozen=True)
 class RewardConfig:
     """Reward magnitudes (the paper gives the scheme, not the numbers; these are ours)."""

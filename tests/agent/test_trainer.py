@@ -66,6 +66,16 @@ def test_trainer_runs_a_few_hundred_steps_in_each_mode_and_resumes(tmp_path, mod
     idle = Trainer(dataclasses.replace(cfg, resume=True), log=_quiet)
     assert idle.train()["env_steps"] == last["env_steps"]
     idle.close()
+    # every checkpoint says which observation it was trained on; one of the old observation (no key:
+    # subgoals_done was the physical count) is not resumed, and the message says why
+    from agent.checkpoint import save_checkpoint
+    from kitchen_mj import OBSERVATION_VERSION
+
+    assert done["observation_version"] == kept["observation_version"] == OBSERVATION_VERSION == 2
+    ckpt = tmp_path / f"lib_{mode}" / "checkpoint.pt"
+    save_checkpoint(ckpt, {k: v for k, v in done.items() if k not in ("observation_version", "format_version")})
+    with pytest.raises(SystemExit, match=r"trained on observation version 1 of the env, this code has version 2"):
+        Trainer(dataclasses.replace(cfg, resume=True), log=_quiet)
 
 
 def test_the_default_config_is_the_frozen_mode_and_finishes_its_budget_in_two_hours_here():
