@@ -67,8 +67,7 @@ class GreedyPolicy:
         model = build_model(cfg)
         model.load_state_dict(data["learner"][weights])
         return cls(model, cfg, {"path": str(path), "counters": data["counters"], "config": data["config"],
-                                "weights": weights, "observation_version": data.get("observation_version", 1)},
-                   epsilon=epsilon, seed=seed)
+                                "weights": weights}, epsilon=epsilon, seed=seed)
 
     def reset(self) -> None:
         self.last_attention = {}

@@ -104,9 +104,9 @@ class Trainer:
         self.log = log
         self.prof = profiler or Profiler(enabled=True)  # its section times are logged (perf/...)
         checkpoint = None
-        from kitchen_mj.core import OBSERVATION_VERSION  # (kitchen_mj is imported where it is needed)
+        from kitchen_mj.core import ENV_VERSION  # (kitchen_mj is imported where it is needed)
 
-        self.observation_version = OBSERVATION_VERSION  # written into every checkpoint
+        self.env_version = ENV_VERSION  # written into every checkpoint
         if cfg.resume and not cfg.run_name:
             raise SystemExit("--resume needs --run-name (the folder under runs/ to continue)")
         if cfg.resume:
@@ -115,14 +115,14 @@ class Trainer:
                 raise SystemExit(f"--resume: {Path(cfg.runs_dir) / cfg.run_name / 'checkpoint.pt'} is shipped weights "
                                  f"(scripts/export_weights.py: no target net, optimiser or RNG state); resume "
                                  f"from the training checkpoint it came from, or evaluate it")
-            trained_on = checkpoint.get("observation_version", 1)  # files from before the key: version 1
-            if trained_on != OBSERVATION_VERSION:
+            trained_on = checkpoint.get("env_version", 1)  # files from before the key: version 1
+            if trained_on != ENV_VERSION:
                 raise SystemExit(
-                    f"--resume: {Path(cfg.runs_dir) / cfg.run_name / 'checkpoint.pt'} was trained on observation "
-                    f"version {trained_on} of the env, this code has version {OBSERVATION_VERSION} (since 2026-12-18 "
-                    f"subgoals_done counts the subgoals reached so far; before, those the physical state "
-                    f"satisfied): resuming would train one network on two meanings of its input. Start a new run "
-                    f"(another --run-name); the checkpoint can still be evaluated")
+                    f"--resume: {Path(cfg.runs_dir) / cfg.run_name / 'checkpoint.pt'} was trained on version "
+                    f"{trained_on} of the env's rewards, this code has version {ENV_VERSION} (since 2026-12-18 an "
+                    f"undone subgoal takes its reward back; before, each paid once): resuming would fit one "
+                    f"network to two reward schemes. Start a new run (another --run-name); the checkpoint can "
+                    f"still be evaluated (the observation is the same)")
             cfg = resumed_config(cfg, {k: v for k, v in checkpoint["config"].items() if k not in RETIRED}, given)
         self.stages = check_config(cfg)
         if not cfg.run_name:
@@ -261,7 +261,7 @@ class Trainer:
                 "recent": {"returns": [float(r) for r in self.recent_returns],
                            "success": [bool(x) for x in self.recent_success]},
                 "machines": self.machines, "encoder_weights": self.encoder_info,
-                "observation_version": self.observation_version,
+                "env_version": self.env_version,
             })
             self.last_checkpoint = c["env_steps"]
         except CheckpointWriteError as err:
@@ -561,7 +561,7 @@ class Trainer:
                 "counters": dict(c, updates=self.learner.updates, samples=self.samples), "epsilon": self.epsilon,
                 "rng": capture_rng(self.rng), "config": dataclasses.asdict(self.cfg),
                 "model_config": dataclasses.asdict(self.model_cfg), "machines": self.machines,
-                "encoder_weights": self.encoder_info, "observation_version": self.observation_version})
+                "encoder_weights": self.encoder_info, "env_version": self.env_version})
         except CheckpointWriteError as err:
             tqdm.write(f"warning: the networks at the end of stage {stage} were not kept: {err}", file=sys.stderr)
 

@@ -19,19 +19,26 @@ MAX_INSTRUCTION_CHARS = 512
 MAX_SUBGOALS = 2
 
 
-# What the observation means, for files made from it (a training run resumes only on the version
-# it was trained on). 1: subgoals_done was the number of subgoals the physical state satisfied;
-# 2 (2026-12-18): the number reached so far, the paper's N_sg, which never decreases in an episode.
-OBSERVATION_VERSION = 2
+# The version of the env's rewards and observation, for files trained on it (a training run resumes
+# only on the version it was trained on). 1: each subgoal paid once, undoing it cost nothing;
+# 2 (2026-12-18): an undone subgoal takes its reward back (RewardConfig.undo). The observation is
+# the same in both.
+ENV_VERSION = 2
 
 
 @dataclasses.dataclass(frozen=True)
 class RewardConfig:
     """Reward magnitudes (the paper gives the scheme, not the numbers; these are ours)."""
 
-    subgoal: float = 1.0  # each correct object interaction (a subgoal reached for the first time)
+    subgoal: float = 1.0  # each correct object interaction (a subgoal reached)
     success: float = 5.0  # on top, when the task is done
     step: float = -0.01  # every step
+    # An undone subgoal (the object put down again before the task is done) takes its reward back,
+    # and reaching it again pays again: the subgoal rewards then always sum to subgoal x N_sg, the
+    # count the agent observes, as the paper has the agent know N_sg from its rewards. False: each
+    # subgoal pays the first time only (env version 1), and the state after a drop looks like a
+    # fresh start whose pickup pays though it will not -- an incentive to put things down.
+    undo: bool = True
 
 
 def check_action(action) -> int:
@@ -66,7 +73,8 @@ class KitchenCore:
         self.task: tasks_mod.TaskType | None = None
         self.instruction = ""
         self.steps = 0
-        self.best = 0  # the most subgoals reached this episode (rewards are paid once each)
+        self.best = 0  # the most subgoals reached at once this episode
+        self.progress = 0  # the subgoals the physical state satisfies now
         self.done = True
         self._start: dict = {}  # what reset() was given, to replay the episode (episode_record)
         self.actions: list[int] = []
@@ -93,7 +101,8 @@ class KitchenCore:
         self.instruction = language.sanitize(instruction, MAX_INSTRUCTION_CHARS)
         self.sim.reset(rng)
         self.steps = 0
-        self.best = 0
+        self.best = 0  # the most subgoals reached at once in this episode
+        self.progress = 0  # the subgoals the physical state satisfies (the observation's N_sg)
         self.done = False
         self.last = None
         return self.observation()
@@ -107,9 +116,12 @@ class KitchenCore:
         self.steps += 1
         progress = self.task.progress(self.sim)
         reward = self.rewards.step
-        if progress > self.best:
+        if self.rewards.undo:
+            reward += self.rewards.subgoal * (progress - self.progress)
+        elif progress > self.best:
             reward += self.rewards.subgoal * (progress - self.best)
-            self.best = progress
+        self.progress = progress
+        self.best = max(self.best, progress)
         success = progress == self.task.num_subgoals
         if success:
             reward += self.rewards.success
@@ -129,11 +141,9 @@ class KitchenCore:
             "rgb": f.rgb.copy(),
             "objects": objects,
             "instruction": self.instruction,
-            # N_sg as the paper has it: the subgoals rewarded so far (known to the agent from its
-            # rewards), never fewer after one is undone. The physical state's count would send the
-            # agent that puts the object down back to "nothing done" -- a state that looks like a
-            # fresh start, whose pickup pays, though this one will not (an incentive to drop).
-            "subgoals_done": np.int64(self.best),
+            # N_sg: the subgoals the physical state satisfies (with RewardConfig.undo, the net
+            # count of the subgoal rewards so far)
+            "subgoals_done": np.int64(self.progress),
         }
 
     def info(self, a: int | None = None, res=None, success: bool = False) -> dict:
@@ -141,8 +151,7 @@ class KitchenCore:
             "action_mask": self.sim.action_mask(),
             "task": self.task.name,
             "success": bool(success),
-            "subgoals_best": self.best,  # = the observation's subgoals_done
-            "subgoals_now": int(self.task.progress(self.sim)),  # the subgoals the physical state satisfies
+            "subgoals_best": self.best,  # the most reached at once in this episode
         }
         if res is not None:
             info.update(action=describe_action(a), action_ok=res.ok, reason=res.reason)

@@ -10,10 +10,11 @@ Actions
     slice, toggle on, toggle off, turn on, turn off) on object id o (``kitchen_mj.OBJECTS``).
 Observation
     ``rgb`` uint8 (84, 84, 3); ``objects`` int64 (N,), ids visible and within reach, 0-padded;
-    ``instruction`` text; ``subgoals_done`` the subgoals reached (and rewarded) so far, N_sg: it
-    never decreases in an episode (``info["subgoals_now"]``: those the physical state satisfies).
+    ``instruction`` text; ``subgoals_done`` the subgoals the state satisfies now (N_sg; with the
+    default rewards also the net count of the subgoal rewards so far).
 Reward
-    +1 per subgoal reached (once each), +5 on success, -0.01 per step (``RewardConfig``).
+    +1 per subgoal reached, taken back when it is undone (the object put down again), +5 on success,
+    -0.01 per step (``RewardConfig``).
 Termination
     On success; truncated at ``max_steps`` (default 100) or on a physics error (``info["physics_error"]``).
 """

@@ -51,7 +51,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-from kitchen_mj import NUM_NAV, OBSERVATION_VERSION, suite, tasks as tasks_mod  # noqa: E402
+from kitchen_mj import NUM_NAV, suite, tasks as tasks_mod  # noqa: E402
 from kitchen_mj.expert import Expert  # noqa: E402
 
 # (column, split of descriptions, task tag)
@@ -264,11 +264,6 @@ def policy_factory(kind: str, checkpoint: str | None, seed: int, epsilon: float 
     policy = GreedyPolicy.from_checkpoint(checkpoint, epsilon=epsilon, seed=seed, weights=weights)
     cfg = policy.config
     steps = policy.meta["counters"].get("env_steps", "?")
-    if policy.meta["observation_version"] != OBSERVATION_VERSION:
-        print(f"evaluate.py: note: {checkpoint} was trained on observation version {policy.meta['observation_version']} "
-              f"(subgoals_done was the number of subgoals the physical state satisfied); it acts here on version "
-              f"{OBSERVATION_VERSION}, where it counts the subgoals reached so far. The two differ only after the "
-              f"agent undoes a subgoal (puts the object down again).", file=sys.stderr, flush=True)
 
     def make(env):
         return (lambda obs, info: policy.act({**obs, "instruction": str(obs["instruction"])}, info)), policy.reset

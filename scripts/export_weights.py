@@ -27,7 +27,7 @@ sys.path.insert(0, str(ROOT))
 from agent.checkpoint import CheckpointError, CheckpointWriteError, atomic_write, check_writable, load_checkpoint  # noqa: E402
 from agent.policy import WEIGHTS  # noqa: E402
 
-KEPT = ("counters", "config", "model_config", "encoder_weights", "observation_version")  # what acting and the record need
+KEPT = ("counters", "config", "model_config", "encoder_weights", "env_version")  # what acting and the record need
 
 
 def shipped(data: dict) -> dict:

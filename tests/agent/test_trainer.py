@@ -66,15 +66,15 @@ def test_trainer_runs_a_few_hundred_steps_in_each_mode_and_resumes(tmp_path, mod
     idle = Trainer(dataclasses.replace(cfg, resume=True), log=_quiet)
     assert idle.train()["env_steps"] == last["env_steps"]
     idle.close()
-    # every checkpoint says which observation it was trained on; one of the old observation (no key:
-    # subgoals_done was the physical count) is not resumed, and the message says why
+    # every checkpoint says which version of the env's rewards it was trained on; one of the old
+    # rewards (no key: each subgoal paid once) is not resumed, and the message says why
     from agent.checkpoint import save_checkpoint
-    from kitchen_mj import OBSERVATION_VERSION
+    from kitchen_mj import ENV_VERSION
 
-    assert done["observation_version"] == kept["observation_version"] == OBSERVATION_VERSION == 2
+    assert done["env_version"] == kept["env_version"] == ENV_VERSION == 2
     ckpt = tmp_path / f"lib_{mode}" / "checkpoint.pt"
-    save_checkpoint(ckpt, {k: v for k, v in done.items() if k not in ("observation_version", "format_version")})
-    with pytest.raises(SystemExit, match=r"trained on observation version 1 of the env, this code has version 2"):
+    save_checkpoint(ckpt, {k: v for k, v in done.items() if k not in ("env_version", "format_version")})
+    with pytest.raises(SystemExit, match=r"trained on version 1 of the env.s rewards, this code has version 2"):
         Trainer(dataclasses.replace(cfg, resume=True), log=_quiet)
 
 

@@ -133,41 +133,65 @@ def test_wrong_cutter_earns_nothing(make_core, make_expert, rewards):
     assert obs["subgoals_done"] == 0 and not info["success"]
 
 
-def test_wrong_receptacle_earns_only_the_pickup(make_core, make_expert, rewards):
+def test_wrong_receptacle_takes_the_pickup_back(make_core, make_expert, rewards):
     core = make_core("train")
     core.reset(np.random.default_rng(4), task="place apple in plate")
     steps = drive(core, make_expert(core, "place apple in pot"), lambda a: a == "place(pot)")
     pays = [(n, r) for n, r, _, _ in steps if r != pytest.approx(rewards.step, abs=1e-12)]
-    assert pays == [("pickup(apple)", pytest.approx(rewards.step + rewards.subgoal, abs=1e-12))]
+    # the pickup pays; putting the apple in the wrong receptacle undoes it, and takes it back
+    assert pays == [("pickup(apple)", pytest.approx(rewards.step + rewards.subgoal, abs=1e-12)),
+                    ("place(pot)", pytest.approx(rewards.step - rewards.subgoal, abs=1e-12))]
     name, r, obs, info = steps[-1]
     assert core.sim.is_in(ID["apple"], ID["pot"])
-    # N_sg counts the rewarded pickup still; the physical state no longer satisfies it
-    assert obs["subgoals_done"] == 1 and info["subgoals_now"] == 0
+    assert obs["subgoals_done"] == 0 and info["subgoals_best"] == 1
     assert not info["success"] and not steps[-1][3].get("physics_error")
 
 
-def test_each_subgoal_pays_once(make_core, make_expert, rewards):
+def _drop_and_redo(core, make_expert):
+    first = drive(core, make_expert(core, "pickup apple"), lambda a: a == "pickup(apple)")
+    on_counter = TaskType("place apple in counter", "place", "apple", "counter", "seen")
+    first += drive(core, make_expert(core, on_counter), lambda a: a == "place(counter)")
+    # the task's own expert now picks the apple up again and places it in the plate
+    return first, drive(core, make_expert(core), lambda a: False)
+
+
+def test_an_undone_subgoal_takes_its_reward_back(make_core, make_expert, rewards):
+    """The subgoal rewards always sum to subgoal x N_sg, the count the agent observes: putting the
+    object down again costs the pickup's reward, picking it up again pays it again."""
     core = make_core("train")
     core.reset(np.random.default_rng(0), task="place apple in plate")
-    on_counter = TaskType("place apple in counter", "place", "apple", "counter", "seen")
-    first = drive(core, make_expert(core, "pickup apple"), lambda a: a == "pickup(apple)")
-    first += drive(core, make_expert(core, on_counter), lambda a: a == "place(counter)")
+    first, rest = _drop_and_redo(core, make_expert)
     picks = [s for s in first if s[0] == "pickup(apple)"]
     assert len(picks) == 1 and picks[0][1] == pytest.approx(rewards.step + rewards.subgoal, abs=1e-12)
-    assert picks[0][2]["subgoals_done"] == 1 and picks[0][3]["subgoals_now"] == 1
-    assert first[-1][1] == pytest.approx(rewards.step, abs=1e-12)  # putting it down costs only the step
-    # N_sg stays 1 (its reward was paid): the state is not a fresh start's, whose pickup would pay
-    assert first[-1][2]["subgoals_done"] == 1 and first[-1][3]["subgoals_now"] == 0 and core.sim.held == 0
-    at = [s[0] for s in first].index("pickup(apple)")
-    assert all(s[2]["subgoals_done"] == 1 for s in first[at:])  # from the pickup on, whatever was done
-    # the task's own expert now picks the apple up again (no reward) and places it in the plate
-    rest = drive(core, make_expert(core), lambda a: False)
+    assert picks[0][2]["subgoals_done"] == 1
+    assert first[-1][1] == pytest.approx(rewards.step - rewards.subgoal, abs=1e-12)  # put down: taken back
+    assert first[-1][2]["subgoals_done"] == 0 and core.sim.held == 0 and first[-1][3]["subgoals_best"] == 1
     again = [s for s in rest if s[0] == "pickup(apple)"]
-    assert len(again) == 1 and again[0][1] == pytest.approx(rewards.step, abs=1e-12)
+    assert len(again) == 1 and again[0][1] == pytest.approx(rewards.step + rewards.subgoal, abs=1e-12)
     assert again[0][2]["subgoals_done"] == 1 and again[0][3]["subgoals_best"] == 1
-    assert again[0][3]["subgoals_now"] == 1
     assert rest[-1][0] == "place(plate)" and rest[-1][3]["success"]
     assert rest[-1][1] == pytest.approx(rewards.step + rewards.subgoal + rewards.success, abs=1e-12)
+    total = sum(s[1] for s in first + rest)
+    assert total == pytest.approx(2 * rewards.subgoal + rewards.success + core.steps * rewards.step, abs=1e-9)
+    net = 0.0
+    for name, r, obs, info in first + rest:  # at every step, the subgoal rewards so far = subgoal x N_sg
+        net += r - rewards.step - (rewards.success if info["success"] else 0.0)
+        assert net == pytest.approx(rewards.subgoal * int(obs["subgoals_done"]), abs=1e-9), name
+
+
+def test_without_undo_each_subgoal_pays_once(make_core, make_expert, rewards):
+    """RewardConfig(undo=False), the rewards of env version 1: the pickup pays the first time only,
+    and putting the object down costs only the step."""
+    import dataclasses
+
+    core = make_core("train")
+    core.rewards = dataclasses.replace(core.rewards, undo=False)
+    core.reset(np.random.default_rng(0), task="place apple in plate")
+    first, rest = _drop_and_redo(core, make_expert)
+    assert first[-1][1] == pytest.approx(rewards.step, abs=1e-12) and first[-1][2]["subgoals_done"] == 0
+    again = [s for s in rest if s[0] == "pickup(apple)"]
+    assert len(again) == 1 and again[0][1] == pytest.approx(rewards.step, abs=1e-12)
+    assert rest[-1][3]["success"]
     total = sum(s[1] for s in first + rest)
     assert total == pytest.approx(2 * rewards.subgoal + rewards.success + core.steps * rewards.step, abs=1e-9)
 

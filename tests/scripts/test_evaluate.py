@@ -164,7 +164,7 @@ def test_evaluate_stops_on_ctrl_c_even_when_started_with_sigint_ignored(tmp_path
     assert out_json.read_text() == "the previous results" and [p.name for p in tmp_path.iterdir()] == ["res.json"]
 
 
-def _checkpoint(tmp_path, average_horizon: int, observation_version: int | None = None) -> tuple[Path, "DoubleDQN"]:
+def _checkpoint(tmp_path, average_horizon: int) -> tuple[Path, "DoubleDQN"]:
     import dataclasses
 
     from agent.checkpoint import capture_rng, save_checkpoint
@@ -177,11 +177,10 @@ def _checkpoint(tmp_path, average_horizon: int, observation_version: int | None 
         with torch.no_grad():
             for p in learner.averaged.parameters():
                 p.add_(torch.randn_like(p))  # weights unlike the online net's
-    path = tmp_path / f"avg{average_horizon}_v{observation_version}.pt"
-    version = {} if observation_version is None else {"observation_version": observation_version}
+    path = tmp_path / f"avg{average_horizon}.pt"
     save_checkpoint(path, {"learner": learner.state_dict(), "counters": {"env_steps": 7, "updates": 0},
                            "epsilon": 0.05, "rng": capture_rng(), "config": {"env_mask": True},
-                           "model_config": dataclasses.asdict(cfg), **version})
+                           "model_config": dataclasses.asdict(cfg)})
     return path, learner
 
 
@@ -223,14 +222,6 @@ def test_evaluate_weights_rows_and_errors(tmp_path):
                          (["--checkpoint", str(tmp_path / "none.pt")], "none.pt: no such file")):
         proc = subprocess.run([*common, *bad], cwd=ROOT, capture_output=True, text=True, timeout=120)
         assert proc.returncode != 0 and message in proc.stderr, proc.stderr[-1500:]
-    # a checkpoint of the older observation (no version: subgoals_done was the physical count) is
-    # evaluated, with a note that says so; one of today's is not noted
-    current, _ = _checkpoint(tmp_path, average_horizon=0, observation_version=2)
-    for ckpt, noted in ((plain, True), (current, False)):
-        proc = subprocess.run([*common, "--checkpoint", str(ckpt)], cwd=ROOT, capture_output=True, text=True,
-                              timeout=300)
-        assert proc.returncode == 0, proc.stderr[-1500:]
-        assert ("was trained on observation version 1" in proc.stderr) is noted, proc.stderr[-1500:]
 
 
 def test_export_video_of_a_checkpoint_picks_its_weights(tmp_path):
