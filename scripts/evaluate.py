@@ -141,24 +141,27 @@ def folded(done: list[str]) -> str:
     return " > ".join(out) or "nothing"
 
 
-def print_failure_traces(results: dict, cols: list[str]) -> None:
-    """--failures: how far the failed episodes got (subgoals done) per column, and per task type
-    the commonest interaction sequences of its failed episodes."""
-    print("\nFailed episodes by subgoals done before the end (fractions of each column's failed episodes: "
-          "none / one / two or more)\n")
+def print_table(title: str, results: dict, cols: list[str], cell) -> None:
+    """A markdown table, a row per policy and a column per Table 3 column: ``cell(results[label][col])``."""
+    if title:
+        print(title)
     print("| model | " + " | ".join(cols) + " |")
     print("|---|" + "---|" * len(cols))
     for label, r in results.items():
-        cells = []
-        for c in cols:
-            traces = [tr for trs in r[c]["failed"].values() for tr in trs]
-            if not traces:
-                cells.append("no failures")
-                continue
-            k = [tr["subgoals"] for tr in traces]
-            cells.append(" / ".join(f"{f:.2f}" for f in (k.count(0) / len(k), k.count(1) / len(k),
-                                                         sum(x >= 2 for x in k) / len(k))))
-        print(f"| {label} | " + " | ".join(cells) + " |")
+        print(f"| {label} | " + " | ".join(cell(r[c]) for c in cols) + " |")
+
+
+def print_failure_traces(results: dict, cols: list[str]) -> None:
+    """--failures: how far the failed episodes got (subgoals done) per column, and per task type
+    the commonest interaction sequences of its failed episodes."""
+    def reached(r: dict) -> str:
+        k = [tr["subgoals"] for trs in r["failed"].values() for tr in trs]
+        if not k:
+            return "no failures"
+        return " / ".join(f"{f:.2f}" for f in (k.count(0) / len(k), k.count(1) / len(k), sum(x >= 2 for x in k) / len(k)))
+
+    print_table("\nFailed episodes by subgoals done before the end (fractions of each column's failed episodes: "
+                "none / one / two or more)\n", results, cols, reached)
     for label, r in results.items():
         print(f"\n{label}: the failed episodes of each task type, by the interactions that took effect "
               "(commonest first; \"nothing\": only navigation or refused interactions)")
@@ -368,22 +371,14 @@ def main(argv=None):
     cols = [c for c, _, _ in columns]
     print(f"\nTable 3 for kitchen_mj: task success rates ({args.episodes} episodes per task type and "
           f"column, seed {args.seed}, {time.time() - t0:.0f} s)\n")
-    print("| model | " + " | ".join(cols) + " |")
-    print("|---|" + "---|" * len(cols))
-    for label, r in results.items():
-        print(f"| {label} | " + " | ".join(f"{r[c]['success']:.2f}" for c in cols) + " |")
+    print_table("", results, cols, lambda r: f"{r['success']:.2f}")
     if args.failures:
-        print("\nHow the episodes ended (fractions of each column's episodes: success / failed after coming "
-              "back to an earlier state / timed out otherwise / other)\n")
-        print("| model | " + " | ".join(cols) + " |")
-        print("|---|" + "---|" * len(cols))
-        for label, r in results.items():
-            cells = []
-            for c in cols:
-                counts = r[c]["outcomes"]
-                total = sum(counts.values())
-                cells.append(" / ".join(f"{counts[o] / total:.2f}" for o in OUTCOMES))
-            print(f"| {label} | " + " | ".join(cells) + " |")
+        def ended(r: dict) -> str:
+            total = sum(r["outcomes"].values())
+            return " / ".join(f"{r['outcomes'][o] / total:.2f}" for o in OUTCOMES)
+
+        print_table("\nHow the episodes ended (fractions of each column's episodes: success / failed after coming "
+                    "back to an earlier state / timed out otherwise / other)\n", results, cols, ended)
         print_failure_traces(results, cols)
     if args.json:
         text = json.dumps(results, indent=1).encode()
