@@ -79,6 +79,8 @@ class TrainConfig:
     """async (one spawned process per env) | sync (in-process; for --num-envs 1 or debugging)"""
     overlap: bool = True
     """with --vector async, step the envs in their processes while the learner updates (off: step, then update)"""
+    background_update: bool = False
+    """run each gradient update in a thread of its own, from one update to the next, while the learner waits for the envs, stores, encodes and acts: acting then uses the weights as of the update before (an actor's copy), and a run gives the same results at any speed of the thread"""
     max_steps: int = 0
     """episode time limit in env steps (0: the env's default)"""
 
@@ -158,7 +160,8 @@ MODE_PRESETS: dict[str, dict] = {
 
 # Settings added since older checkpoints were written, with the value that trains as those runs did
 # (a default that is on now would otherwise switch on halfway through a resumed run).
-ABSENT_FROM_OLDER_CHECKPOINTS = {"name_swap": 0.0, "mode": "end_to_end", "pickup_share": 0.0, "encoder_weights": ""}
+ABSENT_FROM_OLDER_CHECKPOINTS = {"name_swap": 0.0, "mode": "end_to_end", "pickup_share": 0.0, "encoder_weights": "",
+                                 "background_update": False}
 # Settings of older checkpoints that this code no longer has (measured not to pay; ignored on resume).
 RETIRED = ("update_thread", "update_burst")
 

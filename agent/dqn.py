@@ -228,14 +228,35 @@ class DoubleDQN:
             self.averaged = build_model(cfg).to(self.device, memory_format=torch.channels_last)
             self.averaged.load_state_dict(self.online.state_dict())
             self.averaged.requires_grad_(False)
+        self.actor: nn.Module | None = None  # keep_actor(): the weights act() uses, apart from the online net's
 
     # ----------------------------------------------------------------- acting
+    def keep_actor(self) -> None:
+        """From now on ``act`` (online, not averaged) reads a copy of the online weights that only
+        ``refresh_actor`` changes, so that an update may run in another thread meanwhile."""
+        if self.actor is None:
+            self.actor = build_model(self.cfg).to(self.device, memory_format=torch.channels_last)
+            self.actor.load_state_dict(self.online.state_dict())
+            self.actor.requires_grad_(False)
+
+    def refresh_actor(self) -> None:
+        """The acting copy takes the online weights as they are now (a no-op without one)."""
+        if self.actor is not None:
+            self._move_towards_online(self.actor, 1.0)
+
     @torch.no_grad()
     def greedy(self, obs: Mapping[str, torch.Tensor], text: TextEncoding | None = None,
                averaged: bool = False) -> torch.Tensor:
         """argmax over valid actions of the online net (``averaged``: of the averaged weights),
         (B,) int64 (``text``: that net's encoding of ``obs["tokens"]``, if already computed)."""
         return self._argmax_valid(_forward(self._net(averaged), obs, text).q, obs)
+
+    @torch.no_grad()
+    def _act_greedy(self, obs: Mapping[str, torch.Tensor], averaged: bool) -> torch.Tensor:
+        """``greedy`` for acting: the acting copy's argmax where ``keep_actor`` made one."""
+        if averaged or self.actor is None:
+            return self.greedy(obs, averaged=averaged)
+        return self._argmax_valid(_forward(self.actor, obs).q, obs)
 
     def _net(self, averaged: bool) -> nn.Module:
         if not averaged:
@@ -269,7 +290,7 @@ class DoubleDQN:
         if not explore.all():
             rows = np.flatnonzero(~explore)
             sub = obs if len(rows) == batch else {k: v[torch.as_tensor(rows, device=v.device)] for k, v in obs.items()}
-            actions[rows] = self.greedy(sub, averaged=averaged).cpu().numpy()
+            actions[rows] = self._act_greedy(sub, averaged).cpu().numpy()
         return actions
 
     # --------------------------------------------------------------- learning

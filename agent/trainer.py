@@ -352,6 +352,15 @@ class Trainer:
         last_eval_step = [-1]
         learn_after = max(cfg.learning_starts, 2 * (cfg.n_step + 1) * cfg.num_envs)  # transitions before updates
         device = self.device
+        background = BackgroundUpdates(learner) if cfg.background_update else None
+
+        def joined() -> None:
+            """The update on its way (background_update) done and its weights the actor's: before
+            anything reads the networks or the counters (an evaluation, a save, a stage's end)."""
+            nonlocal last_losses
+            if background is not None:
+                with prof.section("update"):
+                    last_losses = background.join() or last_losses
 
         def stopped() -> bool:
             return self.interrupted or (stop_at is not None and c["env_steps"] >= stop_at)
@@ -386,6 +395,7 @@ class Trainer:
                     complete (False when Ctrl-C stopped it)."""
                     if cfg.eval_episodes <= 0 or last_eval_step[0] == c["env_steps"]:
                         return True
+                    joined()
                     with prof.section("eval"):
                         return _evaluate()
 
@@ -450,10 +460,13 @@ class Trainer:
                             word_dropout(sample, cfg.word_dropout, self.rng, unk=self.language.UNK,
                                          pad=self.language.PAD)
                             batch = batch_to_torch(sample, device)
-                        with prof.section("update"):
-                            last_losses = learner.update(batch)
+                        with prof.section("update"):  # with background_update: the wait for the one before
+                            if background is None:
+                                last_losses = learner.update(batch)
+                            else:
+                                last_losses = background.submit(batch) or last_losses
                         self.samples += cfg.batch_size
-                    c["updates"] = learner.updates
+                    c["updates"] = learner.updates if background is None else c["updates"] + n_updates
                     bar.update(n_real)
                     prof.tick(c["env_steps"], learner.updates, self.samples)
 
@@ -492,6 +505,7 @@ class Trainer:
                     if cfg.eval_every > 0 and step // cfg.eval_every != prev_steps // cfg.eval_every:
                         run_eval()
                     if cfg.save_every > 0 and step // cfg.save_every != prev_steps // cfg.save_every:
+                        joined()
                         self.obs_b = self._pending(groups)
                         with prof.section("save"):
                             problem = self.save(self.obs_b)
@@ -500,6 +514,7 @@ class Trainer:
                                        f"(every {cfg.save_every} env steps, and at the end) tries again.",
                                        file=sys.stderr)
 
+                joined()
                 if training:
                     self.obs_b = self._pending(groups)
                     for g in groups:  # a step still on its way is not stored: the streams end before it
@@ -514,6 +529,8 @@ class Trainer:
                 for env in eval_envs.values():
                     env.close()
         finally:
+            if background is not None:
+                background.close()  # an update still on its way finishes before the final save
             bar.close()
 
     # ------------------------------------------------------------------ env groups
@@ -583,6 +600,47 @@ class Trainer:
             if c["physics_errors"] <= 10:
                 tqdm.write(f"physics error at env step {c['env_steps']} (env {env}, episode ended): "
                            f"{error}; replay: scripts/replay_episode.py {jsonl}")
+
+
+class BackgroundUpdates:
+    """Gradient updates in a thread of their own (``background_update``), one at a time: each is
+    submitted after the learner has acted and runs until the next is submitted (or ``join``), while
+    the main thread waits for the envs, stores their step, computes features and acts. Torch lets go
+    of the GIL inside its operations, so the two threads overlap. Acting reads the learner's actor
+    copy (``DoubleDQN.keep_actor``), which each join refreshes: the actions come from the weights as
+    of the update before, whatever the threads' speeds, so a run's results do not depend on them."""
+
+    def __init__(self, learner: DoubleDQN):
+        from concurrent.futures import ThreadPoolExecutor
+
+        self.learner = learner
+        learner.keep_actor()
+        learner.refresh_actor()
+        # OpenMP's thread count is per calling thread: the worker takes the learner's
+        self.pool = ThreadPoolExecutor(1, thread_name_prefix="update", initializer=torch.set_num_threads,
+                                       initargs=(torch.get_num_threads(),))
+        self.pending = None
+
+    def submit(self, batch: dict) -> dict | None:
+        """Start an update on ``batch`` after the one on its way; that one's losses, or None."""
+        losses = self.join()
+        self.pending = self.pool.submit(self.learner.update, batch)
+        return losses
+
+    def join(self) -> dict | None:
+        """Wait for the update on its way (its error is raised here); its losses, or None."""
+        if self.pending is None:
+            return None
+        pending, self.pending = self.pending, None
+        losses = pending.result()
+        self.learner.refresh_actor()
+        return losses
+
+    def close(self) -> None:
+        try:
+            self.join()
+        finally:
+            self.pool.shutdown(wait=True)
 
 
 class EnvGroup:

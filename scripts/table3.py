@@ -123,6 +123,19 @@ def train_defaults() -> dict:
     return {**dataclasses.asdict(TrainConfig()), "mode_presets": MODE_PRESETS}
 
 
+def comparable(train: dict) -> dict:
+    """A kept row's training settings as they are compared with another's: a train.py setting
+    added after the row was kept, and so missing from its ``train_defaults``, counts with the value
+    its run trained with (``agent.config.ABSENT_FROM_OLDER_CHECKPOINTS``), so rows of before and
+    after a new setting whose default keeps the old behaviour are still one table."""
+    from agent.config import ABSENT_FROM_OLDER_CHECKPOINTS
+
+    defaults = train.get("train_defaults")
+    if not isinstance(defaults, dict):
+        return train
+    return {**train, "train_defaults": {**ABSENT_FROM_OLDER_CHECKPOINTS, **defaults}}
+
+
 def _last_given(train_args: list[str], name: str) -> str | None:
     """The value of the last ``--name`` in ``train_args`` (``--name=value`` or ``--name value``), as
     argparse reads them, or None."""
@@ -233,7 +246,7 @@ def kept_rows(results_dir: Path | None, name: str, weights: list[str], train_sta
         try:
             saved = json.loads(result_path(results_dir, name, w).read_text())
             stamp = saved["stamp"]
-            if saved["train"] != train_stamp or {k: stamp.get(k) for k in eval_stamp} != eval_stamp:
+            if comparable(saved["train"]) != comparable(train_stamp) or {k: stamp.get(k) for k in eval_stamp} != eval_stamp:
                 return None
             rows.append((saved["label"], saved["results"], {k: v for k, v in stamp.items() if k not in eval_stamp}))
         except (OSError, json.JSONDecodeError, KeyError, TypeError, AttributeError):

@@ -37,7 +37,7 @@ from agent.models import MODEL_NAMES  # noqa: E402
 from agent.policy import WEIGHTS  # noqa: E402
 
 sys.path.insert(0, str(ROOT / "scripts"))
-from table3 import COLUMNS, ROW_NAMES  # noqa: E402
+from table3 import COLUMNS, ROW_NAMES, comparable  # noqa: E402
 
 # the names table3.result_path gives kept rows: <prefix>_<model>.json (online), <prefix>_<model>_<weights>.json
 _NAME = re.compile(r"^(?P<prefix>.+)_(?P<model>" + "|".join(MODEL_NAMES) + r")(?:_(?P<weights>"
@@ -70,7 +70,7 @@ def find_rows(results_dir: Path, prefixes: list[str] | None = None) -> list[dict
             raise SeedsError(f"{path}: not a row kept by table3.py --results ({problem})")
         rows.append({"path": path, "prefix": m["prefix"], "model": m["model"],
                      "weights": m["weights"] or "online", "seed": seed,
-                     "train": {k: v for k, v in train.items() if k not in ("model", "seed")},
+                     "train": {k: v for k, v in comparable(train).items() if k not in ("model", "seed")},
                      "eval": {k: stamp.get(k) for k in ("episodes", "seed", "max_steps")}, "success": success})
     if prefixes is not None:
         missing = sorted(set(prefixes) - {r["prefix"] for r in rows})

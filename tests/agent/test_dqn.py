@@ -374,3 +374,22 @@ def test_averaged_weights_are_saved_and_restored_or_started_from_the_online_net(
 def test_bad_average_horizon_refused(bad):
     with pytest.raises(ValueError, match=r"average_horizon must be 0 \(no average\) or an integer number of updates >= 4"):
         _learner(average_horizon=bad)
+
+
+def test_acting_reads_the_actor_copy_until_it_is_refreshed():
+    """keep_actor(): act() reads a copy of the online weights that updates do not touch (so an
+    update may run in another thread), until refresh_actor()."""
+    learner = _learner(lr=1e-2, target_update_period=10_000)
+    obs = _obs(64, torch.Generator().manual_seed(5))
+    rng = np.random.default_rng(0)
+    learner.keep_actor()
+    before = learner.act(obs, 0.0, rng)
+    np.testing.assert_array_equal(before, learner.greedy(obs).numpy())
+    for seed in range(20):
+        learner.update(_batch(seed=seed))
+    assert not np.array_equal(learner.greedy(obs).numpy(), before), "the updates did not change the greedy actions"
+    np.testing.assert_array_equal(learner.act(obs, 0.0, rng), before)  # the copy as it was
+    learner.refresh_actor()
+    np.testing.assert_array_equal(learner.act(obs, 0.0, rng), learner.greedy(obs).numpy())
+    for a, b in zip(learner.actor.parameters(), learner.online.parameters()):
+        assert torch.equal(a, b) and a.data_ptr() != b.data_ptr()

@@ -88,3 +88,38 @@ def test_the_default_config_is_the_frozen_mode_and_finishes_its_budget_in_two_ho
     assert cfg.mode == "frozen" and cfg.curriculum == "pickup,place_slice" and 0 < cfg.pickup_share < 1
     data = load_encoder(DEFAULT_ENCODER_WEIGHTS, encoder="small", features=512)
     assert data["record"]["config"]["method"] in ("labels", "reconstruction")
+
+
+def test_background_updates_give_the_same_run_whatever_the_speed_of_their_thread(tmp_path):
+    """--background-update: each update runs in a thread of its own while the learner acts on the
+    weights as of the update before; a slowed thread changes nothing of what the run learns."""
+    import time
+
+    def run(name: str, delay: float) -> tuple[Trainer, dict]:
+        cfg = preset("frozen", run_name=name, runs_dir=str(tmp_path), curriculum="pickup", pickup_steps=300,
+                     encoder="small", background_update=True, **TINY)
+        trainer = Trainer(cfg, log=_quiet)
+        update = trainer.learner.update
+
+        def slowed(batch):
+            time.sleep(delay)
+            return update(batch)
+
+        trainer.learner.update = slowed
+        summary = trainer.train()
+        trainer.close()
+        return trainer, summary
+
+    fast, a = run("fast", 0.0)
+    slow, b = run("slow", 0.02)
+    assert a["finished"] and b["finished"] and a["updates"] == b["updates"] > 20
+    assert a["samples"] == a["updates"] * 16
+    for (name, x), y in zip(fast.learner.online.state_dict().items(), slow.learner.online.state_dict().values()):
+        assert torch.equal(x, y), name
+    n = fast.rb.count[0]
+    assert np.array_equal(fast.rb.action[:n], slow.rb.action[:n])
+    # the last update was joined before the final save: the actor's copy is the online net
+    for x, y in zip(fast.learner.actor.parameters(), fast.learner.online.parameters()):
+        assert torch.equal(x, y)
+    saved = torch.load(tmp_path / "fast" / "checkpoint.pt", weights_only=True)
+    assert saved["learner"]["updates"] == a["updates"] and saved["config"]["background_update"] is True

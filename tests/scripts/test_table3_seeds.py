@@ -126,3 +126,20 @@ def test_against_refuses_an_unknown_model_and_one_without_rows(tmp_path):
     out = seeds(tmp_path, "--against", "rnn")
     assert out.returncode == 2 and out.stdout == ""
     assert "--against rnn: no rows of that model among ours" in out.stderr, out.stderr
+
+
+def test_a_setting_added_since_a_row_was_kept_counts_with_the_value_its_run_trained_with(tmp_path):
+    """A row kept before train.py had a setting lacks it in its train_defaults: it pools with rows
+    that have it at the value the older runs trained with (ABSENT_FROM_OLDER_CHECKPOINTS), and not
+    with rows that have another value."""
+    for name in ("t3_ours.json", "t3s2_ours.json"):
+        shutil.copy(ROWS / name, tmp_path / name)
+    newer = json.loads((tmp_path / "t3s2_ours.json").read_text())
+    assert "background_update" not in newer["train"]["train_defaults"]
+    newer["train"]["train_defaults"]["background_update"] = False
+    (tmp_path / "t3s2_ours.json").write_text(json.dumps(newer))
+    assert seeds(tmp_path).returncode == 0
+    newer["train"]["train_defaults"]["background_update"] = True
+    (tmp_path / "t3s2_ours.json").write_text(json.dumps(newer))
+    out = seeds(tmp_path)
+    assert out.returncode == 2 and "background_update (False against True)" in out.stderr, out.stderr
