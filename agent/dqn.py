@@ -212,9 +212,7 @@ class DoubleDQN:
             self.online.encoder.load_state_dict(encoder_state)
             for p in self.online.perception_parameters():
                 p.requires_grad_(False)
-        self.target: nn.Module = build_model(cfg).to(self.device, memory_format=torch.channels_last)
-        self.target.load_state_dict(self.online.state_dict())
-        self.target.requires_grad_(False)
+        self.target: nn.Module = self._copy_of_online()
         self.amp_bf16 = bool(amp_bf16) and not self.frozen  # a frozen encoder never runs in an update
         self._target_lowp: list[torch.Tensor] | None = None  # bf16 target encoder weights, per copy
         self.target_tables = TargetTables()  # the target's instruction tables, per copy
@@ -225,19 +223,21 @@ class DoubleDQN:
         self.average_horizon = average_horizon
         self.averaged: nn.Module | None = None
         if average_horizon:
-            self.averaged = build_model(cfg).to(self.device, memory_format=torch.channels_last)
-            self.averaged.load_state_dict(self.online.state_dict())
-            self.averaged.requires_grad_(False)
+            self.averaged = self._copy_of_online()
         self.actor: nn.Module | None = None  # keep_actor(): the weights act() uses, apart from the online net's
+
+    def _copy_of_online(self) -> nn.Module:
+        """A net of the same model with the online weights, not trained (target, average, actor)."""
+        net = build_model(self.cfg).to(self.device, memory_format=torch.channels_last)
+        net.load_state_dict(self.online.state_dict())
+        return net.requires_grad_(False)
 
     # ----------------------------------------------------------------- acting
     def keep_actor(self) -> None:
         """From now on ``act`` (online, not averaged) reads a copy of the online weights that only
         ``refresh_actor`` changes, so that an update may run in another thread meanwhile."""
         if self.actor is None:
-            self.actor = build_model(self.cfg).to(self.device, memory_format=torch.channels_last)
-            self.actor.load_state_dict(self.online.state_dict())
-            self.actor.requires_grad_(False)
+            self.actor = self._copy_of_online()
 
     def refresh_actor(self) -> None:
         """The acting copy takes the online weights as they are now (a no-op without one)."""

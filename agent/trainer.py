@@ -466,7 +466,6 @@ class Trainer:
                             else:
                                 last_losses = background.submit(batch) or last_losses
                         self.samples += cfg.batch_size
-                    c["updates"] = learner.updates if background is None else c["updates"] + n_updates
                     bar.update(n_real)
                     prof.tick(c["env_steps"], learner.updates, self.samples)
 
