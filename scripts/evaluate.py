@@ -42,6 +42,7 @@ import argparse
 import collections
 import json
 import os
+import re
 import sys
 import time
 from pathlib import Path
@@ -141,6 +142,66 @@ def folded(done: list[str]) -> str:
     return " > ".join(out) or "nothing"
 
 
+def unfolded(text: str) -> list[str]:
+    """``folded``'s inverse: a trace's text back to its interactions, in order."""
+    if text == "nothing":
+        return []
+    parts, depth, start = [], 0, 0
+    for i, ch in enumerate(text):  # split at the " > " outside brackets
+        depth += (ch == "[") - (ch == "]")
+        if depth == 0 and text.startswith(" > ", i):
+            parts.append(text[start:i])
+            start = i + 3
+    parts.append(text[start:])
+    out = []
+    for part in parts:
+        m = re.fullmatch(r"\[(.+)\] x(\d+)", part)
+        if m:
+            out += unfolded(m[1]) * int(m[2])
+        elif re.fullmatch(r"[a-z_]+\([a-z_]*\)", part):
+            out.append(part)
+        else:
+            raise ValueError(f"not a trace of interactions: {text!r} (at {part!r})")
+    return out
+
+
+# what went wrong in a failed episode, from the interactions that took effect (``failure_kind``)
+FAILURE_KINDS = ("no pickup", "took another object", "then nothing", "then another object", "other")
+
+
+def failure_kind(task: str, done: list[str]) -> str:
+    """Which of FAILURE_KINDS a failed episode of ``task`` was, from its interactions in order: it
+    picked nothing up; its first pickup was of another object than the task's first subgoal wants
+    (another thing to place, or another cutter); holding the right one, it never made the second
+    subgoal's interaction (place or slice) on anything; its first such interaction after the pickup
+    was on another object (put down elsewhere, sliced something else); or none of these (e.g. both
+    subgoals done, then one undone)."""
+    subgoals = tasks_mod.get_task(task).subgoals
+    acts = [tuple(d[:-1].split("(", 1)) for d in done]
+    pickups = [k for k, (verb, _) in enumerate(acts) if verb == "pickup"]
+    if not pickups:
+        return "no pickup"
+    if acts[pickups[0]][1] != subgoals[0][1]:
+        return "took another object"
+    if len(subgoals) == 1:
+        return "other"
+    verb, target = subgoals[1]
+    second = [obj for v, obj in acts[pickups[0] + 1:] if v == verb]
+    if not second:
+        return "then nothing"
+    return "then another object" if second[0] != target else "other"
+
+
+def failure_kinds(failed: dict) -> dict:
+    """How many of a column's failed episodes were of each of FAILURE_KINDS, from its traces
+    (``{task: [{"done": folded text, ...}, ...]}``, as success_rate and the JSON keep them)."""
+    counts = dict.fromkeys(FAILURE_KINDS, 0)
+    for task, traces in failed.items():
+        for trace in traces:
+            counts[failure_kind(task, unfolded(trace["done"]))] += 1
+    return counts
+
+
 def print_table(title: str, results: dict, cols: list[str], cell) -> None:
     """A markdown table, a row per policy and a column per Table 3 column: ``cell(results[label][col])``."""
     if title:
@@ -162,6 +223,14 @@ def print_failure_traces(results: dict, cols: list[str]) -> None:
 
     print_table("\nFailed episodes by subgoals done before the end (fractions of each column's failed episodes: "
                 "none / one / two or more)\n", results, cols, reached)
+
+    def kinds(r: dict) -> str:
+        counts = failure_kinds(r["failed"])
+        total = sum(counts.values())
+        return " / ".join(f"{n / total:.2f}" for n in counts.values()) if total else "no failures"
+
+    print_table("\nFailed episodes by what went wrong (fractions of each column's failed episodes: "
+                + " / ".join(FAILURE_KINDS) + "; see failure_kind)\n", results, cols, kinds)
     for label, r in results.items():
         print(f"\n{label}: the failed episodes of each task type, by the interactions that took effect "
               "(commonest first; \"nothing\": only navigation or refused interactions)")

@@ -63,6 +63,8 @@ def find_rows(results_dir: Path, prefixes: list[str] | None = None) -> list[dict
             train, stamp, results = saved["train"], saved["stamp"], saved["results"]
             seed = train["seed"]
             success = {c: float(results[c]["success"]) for c in COLUMNS}
+            failed = {c: results[c].get("failed") for c in COLUMNS}
+            episodes = {c: len(results[c]["per_task"]) * int(stamp["episodes"]) for c in COLUMNS}
         except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
             raise SeedsError(f"{path}: not a row kept by table3.py --results ({type(exc).__name__}: {exc})") from exc
         problem = _row_problem(train, stamp, seed)
@@ -71,7 +73,8 @@ def find_rows(results_dir: Path, prefixes: list[str] | None = None) -> list[dict
         rows.append({"path": path, "prefix": m["prefix"], "model": m["model"],
                      "weights": m["weights"] or "online", "seed": seed,
                      "train": {k: v for k, v in comparable(train).items() if k not in ("model", "seed")},
-                     "eval": {k: stamp.get(k) for k in ("episodes", "seed", "max_steps")}, "success": success})
+                     "eval": {k: stamp.get(k) for k in ("episodes", "seed", "max_steps")}, "success": success,
+                     "failed": failed, "episodes": episodes})
     if prefixes is not None:
         missing = sorted(set(prefixes) - {r["prefix"] for r in rows})
         if missing:
@@ -216,6 +219,39 @@ def gaps_table(rows: list[dict], against: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def failures_table(rows: list[dict]) -> str:
+    """Per (model, weights) and column, the share of all its seeds' episodes that failed in each way
+    (``evaluate.failure_kind``, from the traces of the failed episodes a row keeps)."""
+    import evaluate  # the env's task registry, only for this table
+
+    lacking = sorted(str(r["path"]) for r in rows if any(f is None for f in r["failed"].values()))
+    if lacking:
+        more = f" and {len(lacking) - 2} more" if len(lacking) > 2 else ""
+        raise SeedsError(f"--failures: {', '.join(lacking[:2])}{more} keep no traces of their failed episodes "
+                         "(kept before evaluate.py recorded them); pick rows that do with --prefixes")
+    lines = ["How the episodes failed, pooled over the seeds: the share of each column's episodes (all seeds) "
+             "that failed in each way, " + " / ".join(evaluate.FAILURE_KINDS) + " (evaluate.failure_kind: the "
+             "first pickup was of another object; or, holding the right one, no place/slice followed, or its "
+             "first was on another object)", "",
+             "| model | weights | seeds | " + " | ".join(COLUMNS) + " |", "|---|---|---|" + "---|" * len(COLUMNS)]
+    for model in ROW_NAMES:
+        for weights in WEIGHTS:
+            group = [r for r in rows if r["model"] == model and r["weights"] == weights]
+            if not group:
+                continue
+            cells = []
+            for c in COLUMNS:
+                counts = dict.fromkeys(evaluate.FAILURE_KINDS, 0)
+                for r in group:
+                    for kind, n in evaluate.failure_kinds(r["failed"][c]).items():
+                        counts[kind] += n
+                total = sum(r["episodes"][c] for r in group)
+                cells.append(" / ".join(f"{n / total:.2f}" for n in counts.values()))
+            seeds_ = ",".join(str(r["seed"]) for r in sorted(group, key=lambda r: r["seed"]))
+            lines.append(f"| {ROW_NAMES[model]} | {weights} | {seeds_} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("results", help="the folder of table3.py --results (e.g. docs/table3)")
@@ -224,6 +260,9 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=None, help="also write the table to this file")
     ap.add_argument("--against", default=None, metavar="MODEL",
                     help=f"also print every row's gap to this model's, in standard errors (one of {', '.join(MODEL_NAMES)})")
+    ap.add_argument("--failures", action="store_true",
+                    help="also print how the failed episodes failed (took another object, no place/slice after the "
+                         "pickup, or one on another object), as shares of each column's episodes")
     args = ap.parse_args(argv)
     prefixes = None
     if args.prefixes is not None:
@@ -243,12 +282,14 @@ def main(argv=None) -> int:
         if args.against is not None and not any(r["model"] == args.against for r in rows):
             raise SeedsError(f"--against {args.against}: no rows of that model among "
                              f"{', '.join(sorted({r['model'] for r in rows}))}")
+        text = table(rows)
+        if args.against is not None:
+            text += "\n" + gaps_table(rows, args.against)
+        if args.failures:
+            text += "\n" + failures_table(rows)
     except SeedsError as exc:
         print(f"table3_seeds.py: {exc}", file=sys.stderr)
         return 2
-    text = table(rows)
-    if args.against is not None:
-        text += "\n" + gaps_table(rows, args.against)
     if out is not None:
         try:
             write_atomic(out, text)

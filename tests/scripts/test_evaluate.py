@@ -70,6 +70,36 @@ def test_folded_traces():
     assert evaluate.folded(["turn_on(toaster)"] * 3 + ["pickup(pot)"]) == "[turn_on(toaster)] x3 > pickup(pot)"
 
 
+def test_unfolded_undoes_folded():
+    rng = np.random.default_rng(0)
+    names = ["pickup(knife)", "place(counter)", "turn_on(toaster)", "slice(apple)", "toggle_off(coffee_machine)"]
+    for _ in range(200):
+        done = [names[i] for i in rng.integers(0, 3 if rng.random() < 0.5 else 5, size=rng.integers(0, 40))]
+        assert evaluate.unfolded(evaluate.folded(done)) == done
+    with pytest.raises(ValueError, match="not a trace of interactions"):
+        evaluate.unfolded("pickup(knife) > jump")
+
+
+def test_failure_kinds_of_place_slice_and_pickup_traces():
+    kind = evaluate.failure_kind
+    assert kind("place apple in plate", []) == "no pickup"
+    assert kind("place apple in plate", ["turn_on(toaster)"]) == "no pickup"
+    assert kind("place apple in plate", ["pickup(spoon)", "place(plate)", "pickup(apple)"]) == "took another object"
+    assert kind("place apple in plate", ["pickup(apple)", "turn_on(toaster)", "turn_off(toaster)"]) == "then nothing"
+    assert kind("place apple in plate", ["pickup(apple)", "place(pot)", "pickup(apple)", "place(plate)"]) \
+        == "then another object"
+    assert kind("place apple in plate", ["pickup(apple)", "place(plate)", "pickup(apple)"]) == "other"  # undone
+    # slice X with Y: the cutter Y first, then X
+    assert kind("slice apple with knife", ["pickup(apple)"]) == "took another object"
+    assert kind("slice apple with knife", ["pickup(knife)", "place(counter)"]) == "then nothing"
+    assert kind("slice apple with knife", ["pickup(knife)", "slice(tomato)", "slice(apple)"]) == "then another object"
+    assert kind("pickup tomato", ["pickup(potato)", "place(table)"]) == "took another object"
+    counts = evaluate.failure_kinds({"pickup tomato": [{"done": "[pickup(potato) > place(table)] x4"},
+                                                       {"done": "nothing"}]})
+    assert list(counts) == list(evaluate.FAILURE_KINDS) and counts["took another object"] == 1 \
+        and counts["no pickup"] == 1 and sum(counts.values()) == 2
+
+
 def _policy(epsilon: float, seed: int = 0) -> GreedyPolicy:
     torch.manual_seed(0)
     cfg = ModelConfig("ours", num_objects=NUM_OBJECTS, vocab_size=len(default_vocabulary()), encoder="small")
@@ -106,6 +136,7 @@ def test_evaluate_failures_table_and_json_outcomes(tmp_path):
         cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
     assert "How the episodes ended" in res.stdout and "Failed episodes by subgoals done" in res.stdout
+    assert "Failed episodes by what went wrong" in res.stdout
     data = json.loads(out_json.read_text())
     for label, columns in data.items():
         for col, r in columns.items():

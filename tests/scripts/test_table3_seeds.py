@@ -143,3 +143,40 @@ def test_a_setting_added_since_a_row_was_kept_counts_with_the_value_its_run_trai
     (tmp_path / "t3s2_ours.json").write_text(json.dumps(newer))
     out = seeds(tmp_path)
     assert out.returncode == 2 and "background_update (False against True)" in out.stderr, out.stderr
+
+
+def test_failures_splits_each_columns_failed_episodes_by_kind_and_refuses_rows_without_traces(tmp_path):
+    frozen = ROOT / "docs" / "table3_frozen"
+    shutil.copy(frozen / "t3f_ours_averaged.json", tmp_path / "t3f_ours_averaged.json")
+    row = json.loads((tmp_path / "t3f_ours_averaged.json").read_text())
+    seen = row["results"][SEEN]  # 15 task types x 10 episodes: 150
+    seen["failed"] = {"place apple in plate": [{"subgoals": 0, "done": "pickup(spoon) > place(plate)"},
+                                               {"subgoals": 1, "done": "pickup(apple) > [turn_on(toaster) > turn_off(toaster)] x20"},
+                                               {"subgoals": 1, "done": "pickup(apple) > place(pot)"}],
+                      "slice apple with knife": [{"subgoals": 0, "done": "nothing"},
+                                                 {"subgoals": 1, "done": "pickup(knife) > slice(tomato) > slice(apple)"},
+                                                 {"subgoals": 1, "done": "pickup(knife) > [place(counter) > pickup(knife)] x3"}]}
+    (tmp_path / "t3f_ours_averaged.json").write_text(json.dumps(row))
+    out = seeds(tmp_path, "--failures")
+    assert out.returncode == 0, out.stderr
+    part = out.stdout.split("How the episodes failed")[1]
+    assert "no pickup / took another object / then nothing / then another object / other" in part
+    cells = table_row(part, "(c) ours: additive, cross-modal attention", "averaged")
+    # no pickup 1; another object first 1; no place/slice after the right pickup 2 (the toaster; the knife put
+    # down, not a slice); the first of them on another object 2 (the pot, the tomato)
+    assert cells[3] == " / ".join(f"{n / 150:.2f}" for n in (1, 1, 2, 2, 0)), cells
+
+    # the committed frozen rows: per column, the failed shares and the success make up all the episodes
+    out = seeds(frozen, "--failures")
+    assert out.returncode == 0, out.stderr
+    top, part = out.stdout.split("How the episodes failed")
+    for label in ("(c) ours: additive, cross-modal attention", "(a) additive, no cross-modal attention"):
+        for weights in ("online", "averaged"):
+            means, kinds = table_row(top, label, weights)[3:], table_row(part, label, weights)[3:]
+            for mean, cell in zip(means, kinds):
+                failed = sum(float(x) for x in cell.split(" / "))
+                assert abs(float(mean.split(" ")[0]) + failed - 1.0) < 0.03, (label, weights, mean, cell)
+
+    out = seeds(ROWS, "--prefixes", "t3", "--failures")  # kept before evaluate.py kept traces
+    assert out.returncode == 2 and out.stdout == ""
+    assert "keep no traces of their failed episodes" in out.stderr and "t3_full.json" in out.stderr, out.stderr
