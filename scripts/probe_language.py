@@ -4,6 +4,7 @@
     python scripts/probe_language.py --text-encoder gru --word-dropout 0 --seeds 20 --per-description
     python scripts/probe_language.py --word-dropout 0 --name-swap 0,0.8   # with renamed descriptions
     python scripts/probe_language.py --checkpoint runs/A/checkpoint.pt   # a trained agent's reading
+    python scripts/probe_language.py --checkpoint weights/ours.pt --tags seen,obj_obj,task_obj   # per subgoal
 
 A seconds-to-minutes stand-in for a 60-minute RL run, for choosing the text encoder and word
 dropout. It builds model "ours" (agent.models) and trains only the part of it that decides
@@ -24,6 +25,11 @@ description is, with probability P, renamed to a random pickup object
 ``--checkpoint`` trains nothing: for a trained agent (an attention model), it prints, for every
 pickup description, the word with the most first-subgoal attention and the pickup-able object
 f_int^o scores highest -- the agent's reading of the instruction, as in the paper's Figure 3.
+``--tags seen,obj_obj,task_obj`` reads the place and slice descriptions too, each subgoal on its
+own (the attention after 0 and after 1 subgoal done), its object scored among the objects that
+subgoal has in the task types of its kind (``role_objects``: e.g. the pan, plate and pot for a
+place's second subgoal). In an episode the env's action mask narrows that choice to what is in
+reach, so a wrong reading here need not fail the task.
 """
 
 from __future__ import annotations
@@ -41,7 +47,7 @@ from torch.nn import functional as F  # noqa: E402
 from agent.interrupt import ctrl_c_interrupts  # noqa: E402
 from agent.models import TEXT_ENCODERS, ModelConfig, build_model  # noqa: E402
 from agent.obs import ObsEncoder, word_dropout  # noqa: E402
-from kitchen_mj import language, world  # noqa: E402
+from kitchen_mj import language, tasks as tasks_mod, world  # noqa: E402
 
 
 def pickup_data(encoder: ObsEncoder):
@@ -68,11 +74,11 @@ def pickup_data(encoder: ObsEncoder):
     return data
 
 
-def object_logits(model, tokens: torch.Tensor, with_attention: bool = False):
-    """f_int^o(o | t_sg) for every object, with t_sg from the first subgoal's attention (and that
-    attention, with ``with_attention``)."""
+def object_logits(model, tokens: torch.Tensor, with_attention: bool = False, subgoals_done: int = 0):
+    """f_int^o(o | t_sg) for every object, with t_sg from the attention of the subgoal after
+    ``subgoals_done`` done ones (0: the first; and that attention, with ``with_attention``)."""
     text = model.text(tokens)
-    n_sg = torch.zeros(tokens.shape[0], dtype=torch.long)
+    n_sg = torch.full((tokens.shape[0],), subgoals_done, dtype=torch.long)
     t_sg, w = model.subgoal_attention(model.subgoal_embedding(n_sg), text.states, text.valid)
     logits = model.f_int_o(t_sg) @ model.object_embedding.weight[1:].t()
     return (logits, w) if with_attention else logits
@@ -125,10 +131,20 @@ PICKUP_NAMES = {  # the words that name each pickup task's object in the descrip
     "apple": {"apple"}, "bread": {"bread", "loaf"}, "butterknife": {"butter", "knife"}, "knife": {"knife"},
     "lettuce": {"lettuce"}, "plate": {"plate"}, "pot": {"pot"}, "potato": {"potato"}, "spoon": {"spoon"},
     "tomato": {"tomato"}}
+NAMES = {**PICKUP_NAMES, "pan": {"pan"}}  # and the one object of a subgoal that no pickup task has
+TAGS = ("pickup", "seen", "obj_obj", "task_obj")
 
 
-def read_checkpoint(path: str) -> int:
-    """Print a trained attention agent's first-subgoal reading of every pickup description."""
+def role_objects(kind: str, k: int) -> list[str]:
+    """The objects that the task types of ``kind`` (pickup, place, slice) have at their subgoal ``k``
+    (0: what is picked up; 1: the receptacle, or what is sliced): the choices a reading is scored among."""
+    return sorted({t.subgoals[k][1] for t in tasks_mod.TASKS if t.kind == kind})
+
+
+def read_checkpoint(path: str, tags: tuple[str, ...] = ("pickup",)) -> int:
+    """Print a trained attention agent's reading of every description of the task types of ``tags``:
+    per subgoal, the word its attention weights most and the object f_int^o ranks first among
+    ``role_objects`` for that subgoal; then per tag, split and subgoal how often each was right."""
     from agent.checkpoint import CheckpointError
     from agent.policy import GreedyPolicy
 
@@ -141,34 +157,38 @@ def read_checkpoint(path: str) -> int:
         raise SystemExit(f"--checkpoint: {path} holds model {cfg.name!r}; this needs an additive attention "
                          "model (ours or no_cross_modal), whose f_int^o scores objects from the text alone")
     enc = policy.encoder
-    targets = sorted(PICKUP_NAMES)
-    ids = torch.as_tensor([world.OBJECT_IDS[t] for t in targets])
-    tally = {"train": [0, 0, 0], "unseen_desc": [0, 0, 0]}  # descriptions, name attended, object right
+    tally: dict[tuple, list[int]] = {}  # (tag, kind, split, subgoal): [descriptions, name attended, object right]
     print(f"{path}: model {cfg.name}, text encoder {cfg.text_encoder}, "
           f"{policy.meta['counters'].get('env_steps', '?')} env steps")
-    for task, descs in language.load_instructions().items():
-        if not task.startswith("pickup "):
-            continue
-        target = task.split()[1]
-        for d in descs:
+    instructions = language.load_instructions()
+    for task in (t for t in tasks_mod.TASKS if t.tag in tags):
+        for d in instructions[task.name]:
             tok = torch.as_tensor(enc.tokens(d.text))
-            with torch.no_grad():
-                logits, w = object_logits(model, tok, with_attention=True)
-            scores = logits[0, ids - 1]
             words = [w_ if enc.vocab.encode(w_, 1)[0] != language.UNK else f"{w_}(unk)"
                      for w_ in language.tokenize(d.text)][: tok.shape[1]]
-            top = int(w[0].argmax())
-            chosen = targets[int(scores.argmax())]
-            named, right = words[top].split("(")[0] in PICKUP_NAMES[target], chosen == target
-            t = tally[d.split]
-            t[0] += 1
-            t[1] += named
-            t[2] += right
-            print(f"  {d.split:11s} {target:11s} attends {words[top]!r:14s} {float(w[0, top]):.2f}  "
-                  f"picks {chosen:11s} {'ok ' if right else 'NO '} {d.text}")
-    for split, (n, named, right) in tally.items():
-        print(f"{split}: the object's name has the most attention in {named}/{n} descriptions; "
-              f"f_int^o ranks the target first among the pickup objects in {right}/{n}")
+            for k, (_, target) in enumerate(task.subgoals):
+                choices = role_objects(task.kind, k)
+                ids = torch.as_tensor([world.OBJECT_IDS[o] for o in choices])
+                with torch.no_grad():
+                    logits, w = object_logits(model, tok, with_attention=True, subgoals_done=k)
+                top = int(w[0].argmax())
+                chosen = choices[int(logits[0, ids - 1].argmax())]
+                named, right = words[top].split("(")[0] in NAMES[target], chosen == target
+                t = tally.setdefault((task.tag, task.kind, d.split, k), [0, 0, 0])
+                t[0] += 1
+                t[1] += named
+                t[2] += right
+                what = f"{task.obj:11s}" if task.kind == "pickup" else f"{task.name:30s} subgoal {k + 1}"
+                print(f"  {d.split:11s} {what} attends {words[top]!r:14s} {float(w[0, top]):.2f}  "
+                      f"picks {chosen:11s} {'ok ' if right else 'NO '} {d.text}")
+    for (tag, kind, split, k), (n, named, right) in tally.items():
+        if tag == "pickup":
+            print(f"{split}: the object's name has the most attention in {named}/{n} descriptions; "
+                  f"f_int^o ranks the target first among the pickup objects in {right}/{n}")
+        else:
+            print(f"{tag} {kind} {split} subgoal {k + 1}: its object's name has the most attention in {named}/{n} "
+                  f"descriptions; f_int^o ranks its object first among the {len(role_objects(kind, k))} "
+                  f"objects of that subgoal in {right}/{n}")
     return 0
 
 
@@ -186,10 +206,16 @@ def main(argv=None) -> int:
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--per-description", action="store_true", help="also print each held-out description's accuracy")
     p.add_argument("--checkpoint", default=None, help="instead of training: a trained agent's reading of each description")
+    p.add_argument("--tags", default="pickup",
+                   help=f"with --checkpoint: the task tags whose descriptions to read, comma-separated, of {', '.join(TAGS)} "
+                        "(each subgoal of the two-subgoal types read on its own)")
     a = p.parse_args(argv)
+    tags = tuple(t.strip() for t in a.tags.split(",") if t.strip())
+    if not tags or set(tags) - set(TAGS):
+        p.error(f"--tags takes comma-separated task tags of {', '.join(TAGS)}; got {a.tags!r}")
     if a.checkpoint:
         torch.set_num_threads(1)
-        return read_checkpoint(a.checkpoint)
+        return read_checkpoint(a.checkpoint, tags)
     encoders = [e.strip() for e in a.text_encoder.split(",") if e.strip()]
     bad = [e for e in encoders if e not in TEXT_ENCODERS]
     if bad or not encoders:

@@ -153,6 +153,18 @@ def test_probe_language_reads_a_checkpoint(tmp_path):
     assert len(lines) == 50 and sum(" unseen_desc " in line for line in lines) == 10
     assert "text encoder bigru, 7 env steps" in out
     assert "ranks the target first among the pickup objects in 40/40" in out, out
+    # the two-subgoal types: each description read once per subgoal, scored among that subgoal's objects
+    assert probe.role_objects("place", 1) == ["pan", "plate", "pot"] and probe.role_objects("slice", 0) == ["butterknife", "knife"]
+    out = run("scripts/probe_language.py", "--checkpoint", str(tmp_path / "fit.pt"), "--tags", "seen,task_obj")
+    lines = [line for line in out.splitlines() if line.startswith("  ")]
+    assert len(lines) == (15 + 5) * 5 * 2  # (seen + task-obj types) x 5 descriptions x 2 subgoals
+    assert sum(" subgoal 2 attends " in line for line in lines) == 100
+    for head in ("seen place train subgoal 1:", "seen slice unseen_desc subgoal 2:", "task_obj place task_obj subgoal 2:"):
+        assert head in out, out[-3000:]
+    assert "among the 3 objects of that subgoal" in out and "pickup objects" not in out
+    res = subprocess.run([sys.executable, "scripts/probe_language.py", "--checkpoint", str(tmp_path / "fit.pt"),
+                          "--tags", "seen,places"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and "--tags takes comma-separated task tags of pickup, seen, obj_obj, task_obj" in res.stderr
     rnn = dataclasses.replace(cfg, name="rnn")
     torch.manual_seed(0)
     write(tmp_path / "rnn.pt", rnn, DoubleDQN(rnn).online.state_dict())
