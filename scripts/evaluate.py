@@ -166,30 +166,33 @@ def unfolded(text: str) -> list[str]:
 
 
 # what went wrong in a failed episode, from the interactions that took effect (``failure_kind``)
-FAILURE_KINDS = ("no pickup", "took another object", "then nothing", "then another object", "other")
+FAILURE_KINDS = ("no pickup", "another object", "no second step", "other verb", "another target", "other")
 
 
 def failure_kind(task: str, done: list[str]) -> str:
     """Which of FAILURE_KINDS a failed episode of ``task`` was, from its interactions in order: it
     picked nothing up; its first pickup was of another object than the task's first subgoal wants
-    (another thing to place, or another cutter); holding the right one, it never made the second
-    subgoal's interaction (place or slice) on anything; its first such interaction after the pickup
-    was on another object (put down elsewhere, sliced something else); or none of these (e.g. both
-    subgoals done, then one undone)."""
+    (another thing to place, another cutter, another pickup); or, holding the right one, what its
+    next place or slice was: none at all (only appliances switched, or nothing), the other verb
+    (sliced where it was to place, put down where it was to slice), or the right verb on another
+    object (placed elsewhere, sliced something else); "other" for the rest (e.g. both subgoals
+    done, then one undone)."""
     subgoals = tasks_mod.get_task(task).subgoals
     acts = [tuple(d[:-1].split("(", 1)) for d in done]
     pickups = [k for k, (verb, _) in enumerate(acts) if verb == "pickup"]
     if not pickups:
         return "no pickup"
     if acts[pickups[0]][1] != subgoals[0][1]:
-        return "took another object"
+        return "another object"
     if len(subgoals) == 1:
         return "other"
     verb, target = subgoals[1]
-    second = [obj for v, obj in acts[pickups[0] + 1:] if v == verb]
+    second = [(v, obj) for v, obj in acts[pickups[0] + 1:] if v in ("place", "slice")]
     if not second:
-        return "then nothing"
-    return "then another object" if second[0] != target else "other"
+        return "no second step"
+    if second[0][0] != verb:
+        return "other verb"
+    return "another target" if second[0][1] != target else "other"
 
 
 def failure_kinds(failed: dict) -> dict:

@@ -230,9 +230,9 @@ def failures_table(rows: list[dict]) -> str:
         raise SeedsError(f"--failures: {', '.join(lacking[:2])}{more} keep no traces of their failed episodes "
                          "(kept before evaluate.py recorded them); pick rows that do with --prefixes")
     lines = ["How the episodes failed, pooled over the seeds: the share of each column's episodes (all seeds) "
-             "that failed in each way, " + " / ".join(evaluate.FAILURE_KINDS) + " (evaluate.failure_kind: the "
-             "first pickup was of another object; or, holding the right one, no place/slice followed, or its "
-             "first was on another object)", "",
+             "that failed in each way, " + " / ".join(evaluate.FAILURE_KINDS) + " (evaluate.failure_kind: "
+             "nothing picked up; the first pickup of another object; or, holding the right one, no place or "
+             "slice after it, the other of the two, or the right one on another object)", "",
              "| model | weights | seeds | " + " | ".join(COLUMNS) + " |", "|---|---|---|" + "---|" * len(COLUMNS)]
     for model in ROW_NAMES:
         for weights in WEIGHTS:
@@ -261,8 +261,9 @@ def main(argv=None) -> int:
     ap.add_argument("--against", default=None, metavar="MODEL",
                     help=f"also print every row's gap to this model's, in standard errors (one of {', '.join(MODEL_NAMES)})")
     ap.add_argument("--failures", action="store_true",
-                    help="also print how the failed episodes failed (took another object, no place/slice after the "
-                         "pickup, or one on another object), as shares of each column's episodes")
+                    help="also print how the failed episodes failed (evaluate.failure_kind: another object picked up, "
+                         "no place/slice after the pickup, the other verb, another target), as shares of each "
+                         "column's episodes")
     args = ap.parse_args(argv)
     prefixes = None
     if args.prefixes is not None:

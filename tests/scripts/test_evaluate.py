@@ -84,19 +84,21 @@ def test_failure_kinds_of_place_slice_and_pickup_traces():
     kind = evaluate.failure_kind
     assert kind("place apple in plate", []) == "no pickup"
     assert kind("place apple in plate", ["turn_on(toaster)"]) == "no pickup"
-    assert kind("place apple in plate", ["pickup(spoon)", "place(plate)", "pickup(apple)"]) == "took another object"
-    assert kind("place apple in plate", ["pickup(apple)", "turn_on(toaster)", "turn_off(toaster)"]) == "then nothing"
+    assert kind("place apple in plate", ["pickup(spoon)", "place(plate)", "pickup(apple)"]) == "another object"
+    assert kind("place apple in plate", ["pickup(apple)", "turn_on(toaster)", "turn_off(toaster)"]) == "no second step"
     assert kind("place apple in plate", ["pickup(apple)", "place(pot)", "pickup(apple)", "place(plate)"]) \
-        == "then another object"
+        == "another target"
     assert kind("place apple in plate", ["pickup(apple)", "place(plate)", "pickup(apple)"]) == "other"  # undone
+    assert kind("place knife in plate", ["pickup(knife)", "slice(apple)", "place(plate)"]) == "other verb"
     # slice X with Y: the cutter Y first, then X
-    assert kind("slice apple with knife", ["pickup(apple)"]) == "took another object"
-    assert kind("slice apple with knife", ["pickup(knife)", "place(counter)"]) == "then nothing"
-    assert kind("slice apple with knife", ["pickup(knife)", "slice(tomato)", "slice(apple)"]) == "then another object"
-    assert kind("pickup tomato", ["pickup(potato)", "place(table)"]) == "took another object"
+    assert kind("slice apple with knife", ["pickup(apple)"]) == "another object"
+    assert kind("slice apple with knife", ["pickup(knife)", "toggle_on(coffee_machine)"]) == "no second step"
+    assert kind("slice apple with knife", ["pickup(knife)", "place(counter)"]) == "other verb"
+    assert kind("slice apple with knife", ["pickup(knife)", "slice(tomato)", "slice(apple)"]) == "another target"
+    assert kind("pickup tomato", ["pickup(potato)", "place(table)"]) == "another object"
     counts = evaluate.failure_kinds({"pickup tomato": [{"done": "[pickup(potato) > place(table)] x4"},
                                                        {"done": "nothing"}]})
-    assert list(counts) == list(evaluate.FAILURE_KINDS) and counts["took another object"] == 1 \
+    assert list(counts) == list(evaluate.FAILURE_KINDS) and counts["another object"] == 1 \
         and counts["no pickup"] == 1 and sum(counts.values()) == 2
 
 

@@ -160,11 +160,11 @@ def test_failures_splits_each_columns_failed_episodes_by_kind_and_refuses_rows_w
     out = seeds(tmp_path, "--failures")
     assert out.returncode == 0, out.stderr
     part = out.stdout.split("How the episodes failed")[1]
-    assert "no pickup / took another object / then nothing / then another object / other" in part
+    assert "no pickup / another object / no second step / other verb / another target / other" in part
     cells = table_row(part, "(c) ours: additive, cross-modal attention", "averaged")
-    # no pickup 1; another object first 1; no place/slice after the right pickup 2 (the toaster; the knife put
-    # down, not a slice); the first of them on another object 2 (the pot, the tomato)
-    assert cells[3] == " / ".join(f"{n / 150:.2f}" for n in (1, 1, 2, 2, 0)), cells
+    # no pickup 1; another object first 1; no place/slice after the right pickup 1 (the toaster); the other
+    # verb 1 (the knife put down, not a slice); the right verb on another object 2 (the pot, the tomato)
+    assert cells[3] == " / ".join(f"{n / 150:.2f}" for n in (1, 1, 1, 1, 2, 0)), cells
 
     # the committed frozen rows: per column, the failed shares and the success make up all the episodes
     out = seeds(frozen, "--failures")
