@@ -63,13 +63,16 @@ def find_rows(results_dir: Path, prefixes: list[str] | None = None) -> list[dict
             train, stamp, results = saved["train"], saved["stamp"], saved["results"]
             seed = train["seed"]
             success = {c: float(results[c]["success"]) for c in COLUMNS}
-            failed = {c: results[c].get("failed") for c in COLUMNS}
-            episodes = {c: len(results[c]["per_task"]) * int(stamp["episodes"]) for c in COLUMNS}
         except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
             raise SeedsError(f"{path}: not a row kept by table3.py --results ({type(exc).__name__}: {exc})") from exc
         problem = _row_problem(train, stamp, seed)
         if problem:
             raise SeedsError(f"{path}: not a row kept by table3.py --results ({problem})")
+        try:  # for --failures: each column's failed episodes and how many episodes it ran
+            failed = {c: results[c].get("failed") for c in COLUMNS}
+            episodes = {c: len(results[c]["per_task"]) * int(stamp["episodes"]) for c in COLUMNS}
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+            raise SeedsError(f"{path}: not a row kept by table3.py --results ({type(exc).__name__}: {exc})") from exc
         rows.append({"path": path, "prefix": m["prefix"], "model": m["model"],
                      "weights": m["weights"] or "online", "seed": seed,
                      "train": {k: v for k, v in comparable(train).items() if k not in ("model", "seed")},
