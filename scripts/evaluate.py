@@ -30,7 +30,9 @@ action among those it considers, with probability E). --failures adds a table of
 ended: success; "repeat", a failure in which the agent came back to a state it had been in (its
 pose and the world): a greedy policy, which acts on what it sees alone, then goes round the same
 loop until the time limit; a time-out without that; and anything else (a physics error); then how
-far the failed episodes got (how many subgoals they had done) and, per task type, which
+far the failed episodes got (how many subgoals they had done), what went wrong in them
+(``failure_kind``: nothing picked up, another object picked up first, or after the right pickup no
+place or slice, the other of the two, or the right one on another object) and, per task type, which
 interactions took effect in them (e.g. "pickup(butterknife) > slice(apple)"). The JSON output has
 the outcome counts of every column ("outcomes") and each failed episode's trace ("failed": per
 task type, [{"subgoals": n, "done": "pickup(knife) > [place(counter) > pickup(knife)] x9"}]).
