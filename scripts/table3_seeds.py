@@ -246,7 +246,12 @@ def failures_table(rows: list[dict]) -> str:
             for c in COLUMNS:
                 counts = dict.fromkeys(evaluate.FAILURE_KINDS, 0)
                 for r in group:
-                    for kind, n in evaluate.failure_kinds(r["failed"][c]).items():
+                    try:
+                        found = evaluate.failure_kinds(r["failed"][c])
+                    except (KeyError, ValueError, TypeError, AttributeError) as exc:  # a trace or task not as evaluate.py writes them
+                        raise SeedsError(f"--failures: {r['path']}: its failed episodes of {c!r} are not traces "
+                                         f"evaluate.py writes ({type(exc).__name__}: {exc})") from exc
+                    for kind, n in found.items():
                         counts[kind] += n
                 total = sum(r["episodes"][c] for r in group)
                 cells.append(" / ".join(f"{n / total:.2f}" for n in counts.values()))

@@ -177,6 +177,12 @@ def test_failures_splits_each_columns_failed_episodes_by_kind_and_refuses_rows_w
                 failed = sum(float(x) for x in cell.split(" / "))
                 assert abs(float(mean.split(" ")[0]) + failed - 1.0) < 0.03, (label, weights, mean, cell)
 
+    seen["failed"] = {"place apple in plate": [{"subgoals": 0, "done": "pickup(spoon) > jump"}]}
+    (tmp_path / "t3f_ours_averaged.json").write_text(json.dumps(row))
+    out = seeds(tmp_path, "--failures")
+    assert out.returncode == 2 and out.stdout == "" and "Traceback" not in out.stderr
+    assert "t3f_ours_averaged.json: its failed episodes of 'seen tasks / seen desc' are not traces" in out.stderr
+
     out = seeds(ROWS, "--prefixes", "t3", "--failures")  # kept before evaluate.py kept traces
     assert out.returncode == 2 and out.stdout == ""
     assert "keep no traces of their failed episodes" in out.stderr and "t3_full.json" in out.stderr, out.stderr
