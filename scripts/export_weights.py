@@ -9,7 +9,7 @@ The file loads wherever a training checkpoint does for acting (``scripts/evaluat
 --checkpoint``, ``export_video.py --policy checkpoint --checkpoint``, ``plot_attention.py``); it
 cannot be resumed. The record (``<out>.json``) holds the source checkpoint, the training command
 (``--command``), the commit this script ran at, the env steps, the sha256 of the file and, with
-``--row`` (an ``evaluate.py --json`` file; repeatable), the greedy success per column of each weights row.
+``--row`` (an ``evaluate.py --json`` file or a table3.py row; repeatable), the greedy success per column of each weights row.
 """
 
 from __future__ import annotations
@@ -39,13 +39,18 @@ def shipped(data: dict) -> dict:
 
 
 def read_row(path: str) -> dict:
-    """``{weights label: {column: success}}`` from an ``evaluate.py --json`` file."""
+    """``{weights label: {column: success}}`` from an ``evaluate.py --json`` file, or from one row
+    of table3.py (its cache ``runs/<run>/table3_eval*.json`` or its copy under ``--results``:
+    ``{"stamp": ..., "label": ..., "results": {column: {"success": ...}}}``)."""
     try:
         results = json.loads(Path(path).read_text())
+        if isinstance(results, dict) and "label" in results and "results" in results:
+            results = {results["label"]: results["results"]}
         return {label: {col: r["success"] for col, r in cols.items()} for label, cols in results.items()}
     except (OSError, ValueError, TypeError, KeyError, AttributeError) as e:
-        raise SystemExit(f"export_weights: --row {path} is not an evaluate.py --json file "
-                         f"({{label: {{column: {{'success': ...}}}}}}): {type(e).__name__}: {e}")
+        raise SystemExit(f"export_weights: --row {path} is neither an evaluate.py --json file "
+                         f"({{label: {{column: {{'success': ...}}}}}}) nor a table3.py row "
+                         f"({{'label': ..., 'results': {{column: {{'success': ...}}}}}}): {type(e).__name__}: {e}")
 
 
 def commit() -> str | None:

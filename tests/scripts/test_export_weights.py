@@ -49,8 +49,9 @@ def test_export_keeps_the_acting_weights_and_drops_the_rest(tmp_path):
     src, learner = _training_checkpoint(tmp_path)
     row = tmp_path / "eval.json"
     row.write_text(json.dumps({"ours (online)": {"pickup / seen desc": {"success": 0.5, "per_task": {}}}}))
-    row2 = tmp_path / "eval_averaged.json"  # table3.py keeps each weights row in a file of its own
-    row2.write_text(json.dumps({"ours (averaged)": {"pickup / seen desc": {"success": 0.75, "per_task": {}}}}))
+    row2 = tmp_path / "table3_eval_averaged.json"  # table3.py's row: a file per weights row, with its stamp
+    row2.write_text(json.dumps({"stamp": {"env_steps": 1234, "episodes": 10}, "label": "ours (averaged)",
+                                "results": {"pickup / seen desc": {"success": 0.75, "per_task": {}}}}))
     out = tmp_path / "ours.pt"
     res = _run(src, "--out", out, "--row", row, "--row", row2, "--command", "scripts/train.py --seed 1")
     assert res.returncode == 0, res.stderr[-2000:]
@@ -81,7 +82,7 @@ def test_export_keeps_the_acting_weights_and_drops_the_rest(tmp_path):
     bad = tmp_path / "bad.json"
     bad.write_text("[1, 2]")
     res = _run(src, "--out", tmp_path / "x.pt", "--row", bad)
-    assert res.returncode != 0 and "bad.json is not an evaluate.py --json file" in res.stderr
+    assert res.returncode != 0 and "bad.json is neither an evaluate.py --json file" in res.stderr
     assert not (tmp_path / "x.pt").exists()
     res = _run(src, "--out", tmp_path / "x.pt", "--row", row, "--row", row)  # one row given twice
     assert res.returncode != 0 and "repeats the row(s) 'ours (online)'" in res.stderr, res.stderr[-2000:]
