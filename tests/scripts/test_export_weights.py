@@ -106,4 +106,9 @@ def test_shipped_weights_evaluate_and_act_on_a_fresh_clone(path, tmp_path):
     step = env.reset()
     while not step.last():
         step = env.step(policy.act(step.observation, env.last_info))
-    assert policy.last_attention["text"] is not None
+    att = policy.last_attention
+    if record["model"] in ("rnn", "gated_attention"):  # one encoding of the whole description: no attention
+        assert att["text"] is None and att["objects"] is None, att
+    else:  # the current subgoal's weights over the words, and over the objects where the model has them
+        assert att["text"] is not None and abs(float(att["text"].sum()) - 1.0) < 1e-4, att
+        assert (att["objects"] is None) == (record["model"] == "no_cross_modal"), att
