@@ -17,7 +17,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 from agent.checkpoint import capture_rng, load_checkpoint, save_checkpoint  # noqa: E402
 from agent.dqn import DoubleDQN  # noqa: E402
-from agent.models import ModelConfig  # noqa: E402
+from agent.models import AttentionQNet, ModelConfig  # noqa: E402
 from agent.policy import GreedyPolicy  # noqa: E402
 from kitchen_mj import NUM_OBJECTS, suite  # noqa: E402
 from kitchen_mj.language import default_vocabulary  # noqa: E402
@@ -107,8 +107,8 @@ def test_shipped_weights_evaluate_and_act_on_a_fresh_clone(path, tmp_path):
     while not step.last():
         step = env.step(policy.act(step.observation, env.last_info))
     att = policy.last_attention
-    if record["model"] in ("rnn", "gated_attention"):  # one encoding of the whole description: no attention
+    if not isinstance(policy.model, AttentionQNet):  # the baselines: one encoding of the whole description
         assert att["text"] is None and att["objects"] is None, att
     else:  # the current subgoal's weights over the words, and over the objects where the model has them
         assert att["text"] is not None and abs(float(att["text"].sum()) - 1.0) < 1e-4, att
-        assert (att["objects"] is None) == (record["model"] == "no_cross_modal"), att
+        assert (att["objects"] is not None) == policy.model.cross_modal, att
