@@ -21,6 +21,7 @@ TINY = ["--encoder=small", "--buffer-size=2000", "--learning-starts=40", "--batc
         "--num-envs=1", "--vector=sync", "--save-replay=false"]
 EVAL = ["--episodes", "1", "--eval-max-steps", "5", "--weights", "online"]
 RAY = ["--ray", "--ray-cpus", "2", "--cpus-per-run", "1"]  # a Ray started in the command, a run on each CPU
+pytestmark = pytest.mark.xdist_group("ray")  # one local Ray cluster at a time under pytest -n
 needs_ray = pytest.mark.skipif(importlib.util.find_spec("ray") is None,
                                reason='Ray is an optional extra: pip install -e ".[ray]" (scripts/setup.sh does)')
 
