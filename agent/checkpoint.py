@@ -37,6 +37,8 @@ from typing import Any, Callable, Mapping
 import numpy as np
 import torch
 
+from agent.files import temp_beside
+
 FORMAT_VERSION = 1
 REPLAY_FORMAT_VERSION = 2  # 2: per-slot action masks (1 bit per action)
 
@@ -65,13 +67,16 @@ def _fsync_dir(folder: Path) -> None:
 
 
 def atomic_write(path: str | os.PathLike, write: Callable[[Any], None], keep_prev: bool = True) -> Path:
-    """Write a file atomically: ``write(fileobj)`` fills ``<path>.tmp``, which is fsynced and
-    then moved onto ``path``; the old ``path`` survives as ``<path>.prev``."""
+    """Write a file atomically: ``write(fileobj)`` fills a new temporary file beside ``path``
+    (``<stem>.XXXX.tmp``, a name of this writer's own), which is fsynced and then moved onto
+    ``path``; the old ``path`` survives as ``<path>.prev``. Two processes writing one path at once
+    (two commands over one finished run) each leave a whole file; the last move wins."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    prev_tmp = path.with_name(path.name + ".prev.tmp")
+    tmp = prev_tmp = None
     try:
+        tmp = temp_beside(path, ".tmp")
+        prev_tmp = temp_beside(path, ".prev.tmp")
         with open(tmp, "wb") as f:
             write(f)
             f.flush()
@@ -91,8 +96,9 @@ def atomic_write(path: str | os.PathLike, write: Callable[[Any], None], keep_pre
         kept = f"{path} is left as it was" if path.exists() else f"{path} was not written"
         raise CheckpointWriteError(f"could not write {path}: {err}; {kept}") from err
     finally:
-        tmp.unlink(missing_ok=True)
-        prev_tmp.unlink(missing_ok=True)
+        for leftover in (tmp, prev_tmp):
+            if leftover is not None:
+                leftover.unlink(missing_ok=True)
     _fsync_dir(path.parent)
     return path
 
@@ -108,16 +114,10 @@ def check_writable(path: str | os.PathLike) -> Path:
         raise CheckpointWriteError(f"cannot write {path}: it exists and is not a regular file")
     if not path.parent.is_dir():
         raise CheckpointWriteError(f"cannot write {path}: the folder {path.parent} does not exist")
-    probe = path.with_name(path.name + ".tmp")
     try:
-        with open(probe, "xb"):
-            pass
-    except FileExistsError:  # a temporary file left behind: atomic_write replaces it
-        pass
+        temp_beside(path, ".tmp").unlink()  # what atomic_write will make there
     except OSError as err:
         raise CheckpointWriteError(f"cannot write {path}: {err.strerror or err}") from err
-    else:
-        probe.unlink(missing_ok=True)
     return path
 
 

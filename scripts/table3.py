@@ -209,7 +209,9 @@ def evaluate(args, label: str, policy_args: list[str], cache: Path, stamp: dict,
                 return saved["label"], saved["results"]
         except (json.JSONDecodeError, KeyError, AttributeError):
             pass  # unreadable: evaluate again
-    out = cache.with_name(cache.name + ".tmp")
+    # Names of this process alone: another table3 evaluating the same run at once (the averaged
+    # weights in a second command) writes its own files; the last to finish replaces the cache.
+    out = cache.with_name(f"{cache.name}.{os.getpid()}.tmp")
     cmd = [sys.executable, str(ROOT / "scripts" / "evaluate.py"), *policy_args, "--episodes", str(args.episodes),
            "--seed", str(args.eval_seed), "--max-steps", str(args.eval_max_steps), "--json", str(out)]
     print("table3: " + " ".join(cmd), flush=True)
@@ -223,7 +225,7 @@ def evaluate(args, label: str, policy_args: list[str], cache: Path, stamp: dict,
             raise RunFailed(f"evaluating {label} failed (exit status {returncode}):\n{runner.tail()}")
     results = json.loads(out.read_text())
     (label_in_file,) = results  # one policy per call
-    tmp = cache.with_name(cache.name + ".part")
+    tmp = cache.with_name(f"{cache.name}.{os.getpid()}.part")
     tmp.write_text(json.dumps({"stamp": stamp, "label": label_in_file, "results": results[label_in_file]}, indent=1))
     os.replace(tmp, cache)
     out.unlink()
@@ -260,7 +262,7 @@ def keep_row(results_dir: Path, name: str, weights: str, train_stamp: dict, cach
     it trained on (a record only: rows are reused and pooled by their settings, not by machine)."""
     saved = json.loads(cache.read_text())
     path = result_path(results_dir, name, weights)
-    tmp = path.with_name(path.name + ".part")
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.part")
     tmp.write_text(json.dumps({"train": train_stamp, **saved, "machines": machines}, indent=1) + "\n")
     os.replace(tmp, path)
 

@@ -100,6 +100,32 @@ def test_atomic_write_keeps_prev_and_survives_a_failed_write(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ck.pt", "ck.pt.prev"]
 
 
+def test_atomic_write_from_several_writers_at_once_leaves_one_whole_file(tmp_path):
+    # Two commands over one finished run (table3.py evaluating its averaged weights beside the
+    # first) both save its checkpoint: each writer has its own temporary file.
+    import threading
+
+    path = tmp_path / "checkpoint.pt"
+    payloads = [bytes([i]) * (1 << 20) for i in range(4)]
+    errors = []
+
+    def writer(data):
+        try:
+            for _ in range(10):
+                atomic_write(path, lambda f: [f.write(data[k:k + 4096]) for k in range(0, len(data), 4096)])
+        except Exception as err:  # noqa: BLE001 - what the test reports
+            errors.append(err)
+
+    threads = [threading.Thread(target=writer, args=(p,)) for p in payloads]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors, errors
+    assert path.read_bytes() in payloads and (tmp_path / "checkpoint.pt.prev").read_bytes() in payloads
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoint.pt", "checkpoint.pt.prev"]
+
+
 @pytest.fixture
 def good_checkpoint(tmp_path):
     learner = _learner()

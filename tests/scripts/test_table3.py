@@ -147,6 +147,29 @@ def test_table3_results_folder_keeps_rows_whose_runs_are_gone(tmp_path):
     assert table3_mod.kept_rows(results, "t_rnn", ["online", "averaged"], train_stamp, eval_stamp) is None
 
 
+def test_two_table3_commands_evaluating_one_run_at_once_both_finish(tmp_path):
+    # The campaign's way: a second command evaluates the averaged weights while the first goes on.
+    # Here both evaluate the same finished run at once and must both end with the same row.
+    base = ["--models", "rnn", "--pickup-steps", "60", "--place-slice-steps", "60", "--episodes", "2",
+            "--eval-max-steps", "4", "--train-arg=--average-horizon=8", *[f"--train-arg={a}" for a in TINY]]
+    trained = table3(*base, "--weights", "online", runs=tmp_path)
+    assert trained.returncode == 0, trained.stdout[-3000:] + trained.stderr[-3000:]
+    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
+    cmd = [sys.executable, "scripts/table3.py", "--runs-dir", str(tmp_path), "--prefix", "t", *base,
+           "--weights", "averaged"]
+    procs = [subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for _ in range(2)]
+    rows = []
+    for p in procs:
+        out, err = p.communicate(timeout=600)
+        assert p.returncode == 0 and "Traceback" not in err, out[-3000:] + err[-3000:]
+        rows.append([line for line in out.splitlines() if line.startswith("| RNN") and "averaged weights" in line])
+    assert rows[0] and rows[0] == rows[1], rows
+    run = tmp_path / "t_rnn"
+    assert sorted(p.name for p in run.iterdir() if p.name.startswith("table3_eval")) == [
+        "table3_eval.json", "table3_eval_averaged.json"]  # no file of either process left behind
+
+
 def test_refilled_resumes_names_the_parts_that_trained_from_an_empty_replay():
     sys.path.insert(0, str(ROOT / "scripts"))
     import table3 as table3_mod
