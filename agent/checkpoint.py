@@ -76,14 +76,14 @@ def atomic_write(path: str | os.PathLike, write: Callable[[Any], None], keep_pre
     tmp = prev_tmp = None
     try:
         tmp = temp_beside(path, ".tmp")
-        prev_tmp = temp_beside(path, ".prev.tmp")
         with open(tmp, "wb") as f:
             write(f)
             f.flush()
             os.fsync(f.fileno())
         if keep_prev and path.exists():
             prev = path.with_name(path.name + ".prev")
-            prev_tmp.unlink(missing_ok=True)
+            prev_tmp = temp_beside(path, ".prev.tmp")
+            prev_tmp.unlink()  # the name only: os.link makes the file
             try:
                 os.link(path, prev_tmp)
             except OSError:  # no hard links on this file system: copy
