@@ -18,3 +18,17 @@ def temp_beside(path: str | os.PathLike, suffix: str) -> Path:
     os.fchmod(fd, 0o666 & ~umask)
     os.close(fd)
     return Path(tmp)
+
+
+def replace_text(path: str | os.PathLike, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file of this call's own, so a reader (or
+    another writer of the same path) sees the old file or the new one, never a part; the last
+    writer wins. The temporary file is removed when writing fails."""
+    path = Path(path)
+    tmp = temp_beside(path, ".part")
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise

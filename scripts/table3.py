@@ -54,6 +54,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from agent.files import replace_text  # noqa: E402
 from agent.interrupt import ctrl_c_interrupts  # noqa: E402
 from agent.models import MODEL_NAMES  # noqa: E402
 
@@ -225,9 +226,7 @@ def evaluate(args, label: str, policy_args: list[str], cache: Path, stamp: dict,
             raise RunFailed(f"evaluating {label} failed (exit status {returncode}):\n{runner.tail()}")
     results = json.loads(out.read_text())
     (label_in_file,) = results  # one policy per call
-    tmp = cache.with_name(f"{cache.name}.{os.getpid()}.part")
-    tmp.write_text(json.dumps({"stamp": stamp, "label": label_in_file, "results": results[label_in_file]}, indent=1))
-    os.replace(tmp, cache)
+    replace_text(cache, json.dumps({"stamp": stamp, "label": label_in_file, "results": results[label_in_file]}, indent=1))
     out.unlink()
     return label_in_file, results[label_in_file]
 
@@ -262,9 +261,7 @@ def keep_row(results_dir: Path, name: str, weights: str, train_stamp: dict, cach
     it trained on (a record only: rows are reused and pooled by their settings, not by machine)."""
     saved = json.loads(cache.read_text())
     path = result_path(results_dir, name, weights)
-    tmp = path.with_name(f"{path.name}.{os.getpid()}.part")
-    tmp.write_text(json.dumps({"train": train_stamp, **saved, "machines": machines}, indent=1) + "\n")
-    os.replace(tmp, path)
+    replace_text(path, json.dumps({"train": train_stamp, **saved, "machines": machines}, indent=1) + "\n")
 
 
 def row_label(model: str, counters: dict, weights: str) -> str:
@@ -775,7 +772,7 @@ def main(argv=None) -> int:
             print("\n" + text + "(incomplete: not written)")
             continue
         out = Path(args.runs_dir) / f"{prefix}_table3.md"
-        out.write_text(text)
+        replace_text(out, text)
         print("\n" + text + f"\n(written to {out})")
     if failed:
         print(f"\ntable3: {len(failed)} of {len(jobs) + len(references)} runs did not finish:", file=sys.stderr)
