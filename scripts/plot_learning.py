@@ -1,12 +1,15 @@
 """Plot learning curves from runs' metrics.csv: training success rate and the greedy evaluations.
 
     python scripts/plot_learning.py docs/learning_pickup.png runs/A/metrics.csv [runs/B/metrics.csv ...] \
-        [--labels "A,B"] [--x minutes] [--last-stage] [--title TEXT]
+        [--labels "A,B"] [--x minutes] [--last-stage] [--title TEXT] [--splits train,unseen_desc] \
+        [--weights averaged]
 
 One colour per run; a solid line for the training episodes (last 100, epsilon-greedy), markers
 for each evaluated split, hollow ones for the averaged weights (train.py's --average-horizon).
 ``--x minutes`` puts wall-clock minutes since the run's first logged row on the x axis instead
-of env steps.
+of env steps, less the time the run was stopped: a pause of more than ``PAUSE_S`` (5 minutes)
+between two logged rows (train.py logs every 1,000 env steps, an evaluation takes a few minutes)
+is a run stopped and resumed with ``--resume``, and counts as no time.
 
 ``--last-stage`` draws each run's last curriculum stage alone, from its start: a run of
 ``--curriculum pickup,place_slice`` from the step its place/slice stage began, one of
@@ -44,6 +47,7 @@ LINESTYLES = ("--", ":", "-.", (0, (5, 1)), (0, (1, 1)))
 
 
 COLUMNS = ("step", "tag", "value", "wall_time")
+PAUSE_S = 300.0  # a longer gap between two logged rows: the run was stopped, then resumed
 
 
 def read_series(path: str | Path) -> tuple[dict[str, list[tuple[int, float, float]]], float]:
@@ -122,6 +126,17 @@ def parse_row(fields: list[str] | None, why: str, header: list[str], index: dict
     return step_num, tag, numbers[0], numbers[1]
 
 
+def running_clock(series: dict) -> "callable":
+    """A function from a row's wall time to the seconds the run had been running by then since its
+    first row: wall time less every gap of more than ``PAUSE_S`` between consecutive rows."""
+    times = sorted({t for rows in series.values() for _, _, t in rows})
+    running = [0.0]
+    for a, b in zip(times, times[1:]):
+        running.append(running[-1] + (b - a if b - a <= PAUSE_S else 0.0))
+    at = dict(zip(times, running))
+    return lambda t: at[t]
+
+
 def last_stage(series: dict, first: float, path) -> tuple[dict, float]:
     """``series`` cut to the run's last curriculum stage, with steps counted from its start, and the
     wall time of that start; the training curve ``charts/success_rate`` rebuilt from the stage's
@@ -181,7 +196,16 @@ def main(argv=None) -> None:
     p.add_argument("--last-stage", action="store_true",
                    help="only each run's last curriculum stage, with steps (or minutes) counted from its start")
     p.add_argument("--title", default="", help="figure title")
+    p.add_argument("--splits", default="", help="comma-separated evaluated splits to draw, e.g. train,unseen_desc "
+                                                "(default: every split the runs evaluated)")
+    p.add_argument("--weights", default="online,averaged",
+                   help="whose greedy evaluations to draw: online, averaged or both (default)")
     args = p.parse_args(argv)
+    weights = {w.strip() for w in args.weights.split(",") if w.strip()}
+    if not weights or weights - {"online", "averaged"}:
+        raise SystemExit(f"--weights takes online, averaged or both, comma-separated; got {args.weights!r}")
+    args.weights = weights
+    args.splits = [s.strip() for s in args.splits.split(",") if s.strip()]
     labels = [s.strip() for s in args.labels.split(",")] if args.labels else [Path(c).parent.name for c in args.csvs]
     if len(labels) != len(args.csvs):
         raise SystemExit(f"--labels gave {len(labels)} labels for {len(args.csvs)} files")
@@ -203,12 +227,16 @@ def draw(args, labels: list[str], picture: Path, fmt: str) -> list[str]:
     drawn: list[str] = []
     for k, (path, label) in enumerate(zip(args.csvs, labels)):
         series, first = read_series(path)
+        clock = running_clock(series)
         if args.last_stage:
-            series, first = last_stage(series, first, path)
+            series, start_t = last_stage(series, first, path)
+            t0 = clock(start_t)  # the wall time of a row of the whole run
+        else:
+            t0 = clock(first)
         colour = colours[k % len(colours)]
 
         def xs(rows):
-            return [(r[2] - first) / 60.0 if args.x == "minutes" else r[0] for r in rows]
+            return [(clock(r[2]) - t0) / 60.0 if args.x == "minutes" else r[0] for r in rows]
 
         rows = series.get("charts/success_rate", [])
         if rows:
@@ -216,8 +244,16 @@ def draw(args, labels: list[str], picture: Path, fmt: str) -> list[str]:
             drawn.append(f"{label}: training episodes")
         splits = sorted({t.split("/")[1] for t in series
                          if t.startswith(("eval/", "eval_averaged/")) and t.endswith("/success_rate")})
+        if args.splits:
+            unknown = [s for s in args.splits if s not in splits]
+            if unknown:
+                raise SystemExit(f"{path}: evaluated no split {', '.join(unknown)}; it has: {', '.join(splits) or 'none'}")
+            splits = args.splits
         for j, split in enumerate(splits):
             for kind, how, fill in (("eval", "", colour), ("eval_averaged", ", averaged weights", "white")):
+                if (kind == "eval" and "online" not in args.weights
+                        or kind == "eval_averaged" and "averaged" not in args.weights):
+                    continue
                 rows = series.get(f"{kind}/{split}/success_rate")
                 if not rows:
                     continue
@@ -225,7 +261,7 @@ def draw(args, labels: list[str], picture: Path, fmt: str) -> list[str]:
                 ax.plot(xs(rows), [r[1] for r in rows], color=colour, ls=LINESTYLES[j % len(LINESTYLES)],
                         marker=MARKERS[j % len(MARKERS)], mfc=fill, ms=4, lw=0.9, label=name)
                 drawn.append(name)
-    ax.set_xlabel(("wall-clock minutes" if args.x == "minutes" else "env steps")
+    ax.set_xlabel(("minutes of training" if args.x == "minutes" else "env steps")
                   + (" since the last stage began" if args.last_stage else ""))
     ax.set_ylabel("success rate")
     ax.set_ylim(0, 1.02)

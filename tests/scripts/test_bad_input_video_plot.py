@@ -164,3 +164,20 @@ def test_plot_learning_checks_the_output_before_reading_inputs(tmp_path):
     assert a.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["A", "B"]
     assert sorted(p.name for p in (tmp_path / "A").iterdir()) == ["metrics.csv"]
+
+
+def test_plot_learning_minutes_leave_out_the_time_a_run_was_stopped(tmp_path):
+    sys.path.insert(0, str(ROOT / "scripts"))
+    from plot_learning import PAUSE_S, read_series, running_clock
+
+    # rows every 60 s, then the run stopped for two hours and resumed: 3 minutes of running, not 123
+    rows = [f"{1000 * i},charts/success_rate,0.5,{100 + 60 * i:.3f}" for i in range(1, 4)]
+    rows.append(f"4000,charts/success_rate,0.6,{100 + 180 + 7200:.3f}")
+    rows.append(f"5000,charts/success_rate,0.7,{100 + 240 + 7200:.3f}")
+    series, first = read_series(metrics(tmp_path / "A", *rows))
+    clock = running_clock(series)
+    assert [clock(t) - clock(first) for _, _, t in series["charts/success_rate"]] == [0.0, 60.0, 120.0, 120.0, 180.0]
+    assert PAUSE_S < 7200
+    png = tmp_path / "curve.png"
+    proc = run("scripts/plot_learning.py", str(png), str(tmp_path / "A" / "metrics.csv"), "--x", "minutes")
+    assert proc.returncode == 0, proc.stderr
