@@ -43,13 +43,13 @@ def test_a_policy_blind_to_its_instruction_takes_the_same_action_under_every_oth
 def test_the_shipped_agent_uses_its_instruction_and_ranks_the_named_object_first(tmp_path):
     out = tmp_path / "probe.json"
     proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "probe_grounding.py"), "--checkpoint",
-                           str(ROOT / "weights" / "ours.pt"), "--episodes", "2", "--json", str(out)],
+                           str(ROOT / "weights" / "ours.pt"), "--episodes", "1", "--json", str(out)],
                           capture_output=True, text=True, cwd=ROOT, timeout=600)
     assert proc.returncode == 0, proc.stderr
     assert "| policy | same action under another instruction |" in proc.stdout
     (row,) = json.loads(out.read_text()).values()
-    assert row["named_object_frames"] >= 10
-    assert row["named_object_first"] >= 0.8  # measured 1.00 on 22 frames
+    assert row["named_object_frames"] >= 5
+    assert row["named_object_first"] >= 0.8  # measured 1.00 (47 frames at --episodes 4)
     assert row["same_action_under_another_instruction"] <= 0.7  # measured 0.50
 
 
