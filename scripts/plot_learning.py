@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import gzip
 import io
 import math
 import os
@@ -57,11 +58,14 @@ def read_series(path: str | Path) -> tuple[dict[str, list[tuple[int, float, floa
     it is skipped, with a note on stderr. A malformed line elsewhere is an error naming it."""
     if Path(path).is_dir():
         raise SystemExit(f"{path}: is a folder, not a train.py metrics.csv")
+    opener = gzip.open if str(path).endswith(".gz") else open  # a curve kept by keep_curve.py
     try:
-        with open(path, newline="", encoding="utf-8") as f:
+        with opener(path, "rt", newline="", encoding="utf-8") as f:
             text = f.read()
     except UnicodeDecodeError:
         raise SystemExit(f"{path}: not a text file, so not a train.py metrics.csv") from None
+    except (gzip.BadGzipFile, EOFError):
+        raise SystemExit(f"{path}: not a whole gzip file (its name ends in .gz), so not a kept metrics.csv") from None
     except OSError as e:
         raise SystemExit(f"{path}: cannot read it: {e.strerror or e}") from None
     reader = csv.reader(io.StringIO(text, newline=""))
@@ -190,7 +194,8 @@ def prepare_out(out: str) -> tuple[Path, str]:
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("out", help="PNG to write")
-    p.add_argument("csvs", nargs="+", help="metrics.csv files of train.py runs")
+    p.add_argument("csvs", nargs="+", help="metrics.csv files of train.py runs, or curves kept from them by "
+                                           "keep_curve.py (.csv.gz)")
     p.add_argument("--labels", default="", help="comma-separated run labels (default: the run folders' names)")
     p.add_argument("--x", default="steps", choices=("steps", "minutes"), help="x axis: env steps or wall minutes")
     p.add_argument("--last-stage", action="store_true",
@@ -206,7 +211,7 @@ def main(argv=None) -> None:
         raise SystemExit(f"--weights takes online, averaged or both, comma-separated; got {args.weights!r}")
     args.weights = weights
     args.splits = [s.strip() for s in args.splits.split(",") if s.strip()]
-    labels = [s.strip() for s in args.labels.split(",")] if args.labels else [Path(c).parent.name for c in args.csvs]
+    labels = [s.strip() for s in args.labels.split(",")] if args.labels else [run_name(c) for c in args.csvs]
     if len(labels) != len(args.csvs):
         raise SystemExit(f"--labels gave {len(labels)} labels for {len(args.csvs)} files")
 
@@ -218,6 +223,15 @@ def main(argv=None) -> None:
         tmp.unlink(missing_ok=True)
         raise
     print(f"wrote {args.out}: " + "; ".join(drawn))
+
+
+def run_name(path: str) -> str:
+    """The default label of a curve: the run's folder for ``runs/<run>/metrics.csv``, the file's
+    name less ``.csv.gz`` for a curve kept by keep_curve.py (``docs/fig4/curves/<run>.csv.gz``)."""
+    name = Path(path).name
+    if name.startswith("metrics.csv"):
+        return Path(path).parent.name
+    return name.removesuffix(".gz").removesuffix(".csv")
 
 
 def draw(args, labels: list[str], picture: Path, fmt: str) -> list[str]:

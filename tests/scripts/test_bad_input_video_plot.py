@@ -181,3 +181,75 @@ def test_plot_learning_minutes_leave_out_the_time_a_run_was_stopped(tmp_path):
     png = tmp_path / "curve.png"
     proc = run("scripts/plot_learning.py", str(png), str(tmp_path / "A" / "metrics.csv"), "--x", "minutes")
     assert proc.returncode == 0, proc.stderr
+
+
+# --------------------------------------------------------------------------- keep_curve.py
+def two_stage_run(folder: Path) -> Path:
+    """A metrics.csv of a two-stage run, stopped for two hours in its second stage, with rows that
+    no curve is drawn from (losses, perf) between the ones that are."""
+    rows, t = [], 100.0
+    for step in range(1000, 21000, 1000):
+        t += 7200.0 if step == 15000 else 5.0
+        stage = 0 if step <= 8000 else 1
+        rows += [f"{step},charts/stage,{stage},{t:.3f}", f"{step},charts/sps,{200 + step / 1000:g},{t:.3f}",
+                 f"{step},losses/td_loss,0.0{step // 1000},{t:.3f}",
+                 f"{step},charts/success,{step % 3000 == 0:d},{t:.3f}",
+                 f"{step},charts/success_rate,{step / 21000:.6g},{t:.3f}"]
+        if step == 8000:
+            rows.append(f"8000,charts/stage_start,1,{t:.3f}")
+        if step % 4000 == 0:
+            rows += [f"{step},eval/train/success_rate,{step / 30000:.6g},{t:.3f}",
+                     f"{step},eval_averaged/unseen_desc/success_rate,{step / 40000:.6g},{t:.3f}",
+                     f"{step},eval/train/episode_return,1.5,{t:.3f}"]
+    return metrics(folder, *rows)
+
+
+def test_keep_curve_keeps_what_the_curves_are_drawn_from_and_plots_the_same(tmp_path):
+    sys.path.insert(0, str(ROOT / "scripts"))
+    from plot_learning import read_series, running_clock
+
+    csv = two_stage_run(tmp_path / "run_a")
+    (tmp_path / "curves").mkdir()
+    kept = tmp_path / "curves" / "run_a.csv.gz"
+    proc = run("scripts/keep_curve.py", str(csv), str(kept))
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.startswith(f"wrote {kept}: ") and "7 tags" in proc.stdout, proc.stdout
+    full, first = read_series(csv)
+    small, small_first = read_series(kept)
+    assert set(full) - set(small) == {"losses/td_loss", "eval/train/episode_return"}
+    assert all(small[tag] == full[tag] for tag in small) and small_first == first
+    # the stop of two hours is found in the kept rows as in the whole file
+    clock, small_clock = running_clock(full), running_clock(small)
+    assert [clock(t) for _, _, t in full["charts/stage"]] == [small_clock(t) for _, _, t in small["charts/stage"]]
+    assert small_clock(small["charts/stage"][-1][2]) - small_clock(first) == 90.0  # 18 steps of 5 s
+    for options in ([], ["--last-stage", "--x", "minutes"]):
+        outs = []
+        for name, path in (("full", csv), ("kept", kept)):
+            png = tmp_path / f"{name}.png"
+            proc = run("scripts/plot_learning.py", str(png), str(path), *options)
+            assert proc.returncode == 0, proc.stderr
+            outs.append(proc.stdout.split(": ", 1)[1])
+        # the same curves; the run's folder names one, the kept file's name less .csv.gz the other
+        assert outs[0] == outs[1], outs
+        assert outs[1].startswith("run_a: training episodes; run_a: greedy, train"), outs[1]
+    assert sorted(p.name for p in (tmp_path / "curves").iterdir()) == ["run_a.csv.gz"]  # no temporary file
+
+
+def test_keep_curve_refuses_bad_input_and_keeps_the_earlier_copy(tmp_path):
+    csv = two_stage_run(tmp_path / "run_a")
+    kept = tmp_path / "run_a.csv.gz"
+    kept.write_bytes(b"the earlier copy")
+    foreign = tmp_path / "foreign.csv"
+    foreign.write_text("x,y\n1,2\n")
+    no_curve = metrics(tmp_path / "run_b", "1000,losses/td_loss,0.1,100.0")
+    for args, message in (([str(csv), str(tmp_path / "run_a.csv")], "must end in .csv.gz"),
+                          ([str(csv), str(tmp_path / "nodir" / "a.csv.gz")], "does not exist"),
+                          ([str(foreign), str(kept)], f"{foreign}: not a train.py metrics.csv"),
+                          ([str(tmp_path / "none.csv"), str(kept)], "cannot read it: No such file"),
+                          ([str(no_curve), str(kept)], "has no rows a curve is drawn from")):
+        refused(run("scripts/keep_curve.py", *args), message)
+        assert kept.read_bytes() == b"the earlier copy"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["foreign.csv", "run_a", "run_a.csv.gz", "run_b"]
+    # plot_learning.py names a broken kept file instead of failing inside gzip
+    refused(run("scripts/plot_learning.py", str(tmp_path / "c.png"), str(kept)), f"{kept}: not a whole gzip file")
+    assert not (tmp_path / "c.png").exists()
