@@ -73,17 +73,24 @@ class GreedyPolicy:
         self.last_attention = {}
 
     @torch.no_grad()
-    def act(self, obs: Mapping[str, Any], info: Mapping[str, Any] | None = None) -> int:
+    def forward(self, obs: Mapping[str, Any], action_mask: np.ndarray | None = None):
+        """The network's output on one observation or a batch of them (as ``ObsEncoder`` takes
+        them), and the actions the policy chooses among (bool, batch × actions): interactions on
+        objects in view and, for a run trained with the env's action mask, only what
+        ``action_mask`` (the env's ``info["action_mask"]``, one row per observation) allows."""
         inputs = self.encoder(obs)
-        if info is not None and self.meta.get("config", {}).get("env_mask", False):
-            inputs["action_mask"] = np.asarray(info["action_mask"], np.bool_).reshape(1, -1)
+        if action_mask is not None and self.meta.get("config", {}).get("env_mask", False):
+            inputs["action_mask"] = np.asarray(action_mask, np.bool_).reshape(len(inputs["tokens"]), -1)
         t = to_tensors(inputs)
         out = self.model(t["rgb"], t["tokens"], t["objects"], t["subgoals_done"])
+        return out, valid_actions(t, self.config.num_objects)
+
+    def act(self, obs: Mapping[str, Any], info: Mapping[str, Any] | None = None) -> int:
+        out, valid = self.forward(obs, None if info is None else info["action_mask"])
         self.last_attention = {
             "text": None if out.text_attention is None else out.text_attention[0].numpy(),
             "objects": None if out.object_attention is None else out.object_attention[0].numpy(),
         }
-        valid = valid_actions(t, self.config.num_objects)
         if self.epsilon and self.rng.random() < self.epsilon:
             return int(self.rng.choice(np.flatnonzero(valid[0].numpy())))
         return int(out.q.masked_fill(~valid, float("-inf"))[0].argmax())

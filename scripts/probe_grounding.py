@@ -89,25 +89,15 @@ def first_object(task) -> str:
 
 def probe(policy, task_types: list, instructions: list[str], frames: list[tuple[dict, np.ndarray, int]]) -> dict:
     """The two figures of this script's docstring for one ``agent.policy.GreedyPolicy``."""
-    import torch
-
-    from agent.dqn import valid_actions
-    from agent.obs import to_tensors
-
     pickups = np.array([action_index("pickup", o) for o in range(1, NUM_OBJECTS + 1)])
     same, named_first = [], []
     n = len(instructions)
     for obs, mask, k in frames:
-        inputs = policy.encoder({"rgb": np.repeat(np.asarray(obs["rgb"])[None], n, axis=0),
-                                 "objects": np.repeat(np.asarray(obs["objects"])[None], n, axis=0),
-                                 "subgoals_done": np.full(n, int(obs["subgoals_done"])),
-                                 "instruction": instructions})
-        if policy.meta.get("config", {}).get("env_mask", False):  # as GreedyPolicy.act narrows its actions
-            inputs["action_mask"] = np.repeat(mask[None], n, axis=0)
-        t = to_tensors(inputs)
-        with torch.no_grad():
-            q = policy.model(t["rgb"], t["tokens"], t["objects"], t["subgoals_done"]).q
-        valid = valid_actions(t, policy.config.num_objects)
+        out, valid = policy.forward({"rgb": np.repeat(np.asarray(obs["rgb"])[None], n, axis=0),
+                                     "objects": np.repeat(np.asarray(obs["objects"])[None], n, axis=0),
+                                     "subgoals_done": np.full(n, int(obs["subgoals_done"])),
+                                     "instruction": instructions}, np.repeat(mask[None], n, axis=0))
+        q = out.q
         greedy = q.masked_fill(~valid, float("-inf")).argmax(1).numpy()
         if n > 1:
             same.append(float(np.mean(np.delete(greedy, k) == greedy[k])))
