@@ -24,10 +24,19 @@ def replace_text(path: str | os.PathLike, text: str) -> None:
     """Write ``text`` to ``path`` through a temporary file of this call's own, so a reader (or
     another writer of the same path) sees the old file or the new one, never a part; the last
     writer wins. The temporary file is removed when writing fails."""
+    _replace(path, lambda tmp: tmp.write_text(text))
+
+
+def replace_bytes(path: str | os.PathLike, data: bytes) -> None:
+    """Write ``data`` to ``path`` as ``replace_text`` writes text."""
+    _replace(path, lambda tmp: tmp.write_bytes(data))
+
+
+def _replace(path: str | os.PathLike, write) -> None:
     path = Path(path)
     tmp = temp_beside(path, ".part")
     try:
-        tmp.write_text(text)
+        write(tmp)
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)

@@ -9,7 +9,7 @@ Kept, row for row as train.py logged them: the success of each training episode
 evaluation's success rate (``eval/<split>/success_rate``, ``eval_averaged/<split>/success_rate``).
 That is all ``plot_learning.py`` draws, with ``--last-stage`` and ``--x minutes`` included: the
 stage rows every 1,000 env steps carry the wall times that tell it where a run was stopped. The
-output is gzip-compressed CSV in the same four columns (about a tenth of the run's file), and
+output is gzip-compressed CSV in the same four columns (222 kB from a run's 5.2 MB file), and
 ``plot_learning.py`` reads it in place of the metrics.csv. It is written through a temporary file,
 so an earlier copy survives a failed or interrupted write.
 """
@@ -20,13 +20,12 @@ import argparse
 import csv
 import gzip
 import io
-import os
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from agent.files import temp_beside  # noqa: E402
+from agent.files import replace_bytes  # noqa: E402
 from plot_learning import COLUMNS, read_series  # noqa: E402
 
 KEPT = ("charts/success", "charts/success_rate", "charts/stage", "charts/stage_start", "charts/sps")
@@ -62,16 +61,9 @@ def main(argv=None) -> None:
     for step, tag, value, t in rows:
         writer.writerow((step, tag, repr(value), f"{t:.3f}"))
     try:
-        tmp = temp_beside(out, ".part")
+        replace_bytes(out, gzip.compress(text.getvalue().encode("utf-8")))
     except OSError as e:
-        raise SystemExit(f"keep_curve.py: cannot write into the folder of {out}: {e.strerror or e}") from None
-    try:
-        with gzip.open(tmp, "wt", encoding="utf-8", newline="") as f:
-            f.write(text.getvalue())
-        os.replace(tmp, out)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+        raise SystemExit(f"keep_curve.py: cannot write {out}: {e.strerror or e}") from None
     tags = sorted({r[1] for r in rows})
     print(f"wrote {out}: {len(rows)} rows of {len(tags)} tags, env steps {min(r[0] for r in rows)}-{max(r[0] for r in rows)}, "
           f"{out.stat().st_size / 1e3:.0f} kB")
