@@ -20,7 +20,7 @@ ENV_ID = "kitchen_mj/Kitchen-v0"
 
 
 def env_thunk(split: str, tasks, max_steps: int, ignore_sigint: bool, name_swap: float = 0.0,
-              pickup_share: float | None = None):
+              pickup_share: float | None = None, task_swap: float = 0.0):
     """One kitchen env of ``split`` over ``tasks`` (a group name, a list, or None: all of the
     split's), wrapped by ``PickupNameSwap`` where renaming or a pickup share applies."""
     # Ctrl-C is for the learner, which saves and then closes the workers. (AsyncVectorEnv also
@@ -32,10 +32,12 @@ def env_thunk(split: str, tasks, max_steps: int, ignore_sigint: bool, name_swap:
 
     kwargs = {"max_steps": max_steps} if max_steps > 0 else {}
     env = gym.make(ENV_ID, split=split, tasks=tasks, **kwargs)
-    # Renaming changes only pickup episodes: a stage without any runs as if it were off.
-    pickups = any(t.kind == "pickup" for t in env.unwrapped.core.choices)
-    if pickup_share is not None or (name_swap > 0 and pickups):
-        return PickupNameSwap(env, name_swap, pickup_share=pickup_share)
+    # Renaming changes only the episodes of its kind: a stage without any runs as if it were off.
+    choices = env.unwrapped.core.choices
+    pickups = any(t.kind == "pickup" for t in choices)
+    seen = any(t.tag == "seen" for t in choices)
+    if pickup_share is not None or (name_swap > 0 and pickups) or (task_swap > 0 and seen):
+        return PickupNameSwap(env, name_swap, pickup_share=pickup_share, task_p=task_swap)
     return env
 
 
@@ -48,12 +50,14 @@ def stage_tasks(stage: str, pickup_share: float) -> tuple[object, float | None]:
 
 
 def make_envs(cfg, stage: str) -> gym.vector.VectorEnv:
-    """The training envs of a stage (``name_swap`` and ``pickup_share`` apply to these only)."""
+    """The training envs of a stage (``name_swap``, ``task_swap`` and ``pickup_share`` apply to these only)."""
     tasks, share = stage_tasks(stage, cfg.pickup_share)
     if cfg.vector == "sync":
-        fns = [functools.partial(env_thunk, "train", tasks, cfg.max_steps, False, cfg.name_swap, share)] * cfg.num_envs
+        fns = [functools.partial(env_thunk, "train", tasks, cfg.max_steps, False, cfg.name_swap, share,
+                                 cfg.task_swap)] * cfg.num_envs
         return gym.vector.SyncVectorEnv(fns, autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP)
-    fns = [functools.partial(env_thunk, "train", tasks, cfg.max_steps, True, cfg.name_swap, share)] * cfg.num_envs
+    fns = [functools.partial(env_thunk, "train", tasks, cfg.max_steps, True, cfg.name_swap, share,
+                             cfg.task_swap)] * cfg.num_envs
     # shared_memory=False: gymnasium 1.4 reads a Text space out of shared memory only once, at
     # construction, so with shared memory every batched instruction would stay blank
     # (tests/kitchen_mj/test_vector_env.py shows it). Pipes carry the real instruction.
@@ -63,7 +67,7 @@ def make_envs(cfg, stage: str) -> gym.vector.VectorEnv:
 
 def make_eval_env(cfg, split: str, tasks) -> gym.Env:
     """The evaluation env of a split, in the learner's process: never renamed, whatever
-    ``name_swap`` says, so each split is evaluated on its own descriptions."""
+    ``name_swap`` or ``task_swap`` say, so each split is evaluated on its own descriptions."""
     return env_thunk(split, tasks, cfg.max_steps, False, name_swap=0.0)
 
 

@@ -125,6 +125,8 @@ class TrainConfig:
     """probability of replacing each word of a sampled instruction with <unk> in updates (trains the <unk> embedding that held-out words map to)"""
     name_swap: float = 0.8
     """probability that a pickup training episode is described by another pickup task's training description with its object renamed to this task's (kitchen_mj.envs.PickupNameSwap; 0: off). Training envs only, never evaluation"""
+    task_swap: float = 0.0
+    """probability that a seen place/slice training episode is described by another seen task's training description of its kind (place or slice) with both objects renamed to this task's (kitchen_mj.envs.PickupNameSwap's task_p; 0: off). Training envs only, never evaluation; never into an unseen task type"""
     reset_replay_each_stage: bool = False
     """empty the replay buffer when a new stage starts (default: keep the earlier stage's data)"""
 
@@ -160,7 +162,7 @@ MODE_PRESETS: dict[str, dict] = {
 
 # Settings added since older checkpoints were written, with the value that trains as those runs did
 # (a default that is on now would otherwise switch on halfway through a resumed run).
-ABSENT_FROM_OLDER_CHECKPOINTS = {"name_swap": 0.0, "mode": "end_to_end", "pickup_share": 0.0, "encoder_weights": "",
+ABSENT_FROM_OLDER_CHECKPOINTS = {"name_swap": 0.0, "task_swap": 0.0, "mode": "end_to_end", "pickup_share": 0.0, "encoder_weights": "",
                                  "background_update": False}
 # Settings of older checkpoints that this code no longer has (measured not to pay; ignored on resume).
 RETIRED = ("update_thread", "update_burst")
@@ -256,7 +258,7 @@ def check_config(cfg: TrainConfig) -> list[str]:
         raise SystemExit(f"--amp-bf16 must be auto, on or off; got {cfg.amp_bf16!r}")
     if not 0.0 <= cfg.word_dropout < 1.0:
         raise SystemExit(f"--word-dropout must be in [0, 1), got {cfg.word_dropout}")
-    for name in ("name_swap", "pickup_share"):
+    for name in ("name_swap", "task_swap", "pickup_share"):
         if not 0.0 <= getattr(cfg, name) <= 1.0:
             raise SystemExit(f"--{name.replace('_', '-')} must be a probability in [0, 1], got {getattr(cfg, name)}")
     if cfg.pickup_share == 1.0 and "place_slice" in stages:

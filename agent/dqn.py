@@ -455,10 +455,14 @@ class DoubleDQN:
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
         """Restore a ``state_dict``. A learner with an average restores it from the state, or,
-        where the state has none (saved without one), starts it from the loaded online weights."""
+        where the state has none (saved without one), starts it from the loaded online weights.
+        A state without the optimizer's (a stage's end, ``checkpoint_<stage>.pt``, which keeps only
+        what evaluation and a branch need) leaves the optimizer fresh: Adam starts its moments
+        again from those weights."""
         self.online.load_state_dict(state["online"])
         self.target.load_state_dict(state["target"])
-        self.optimizer.load_state_dict(state["optimizer"])
+        if "optimizer" in state:
+            self.optimizer.load_state_dict(state["optimizer"])
         self.updates = int(state["updates"])
         self._target_lowp = None
         self.target_tables.clear()

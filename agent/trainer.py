@@ -192,6 +192,8 @@ class Trainer:
                 "text_encoder": self.model_cfg.text_encoder, "num_objects": self.model_cfg.num_objects,
                 "vocab_size": self.model_cfg.vocab_size}, self.ckpt_path)
             self.learner.load_state_dict(checkpoint["learner"])
+            if "optimizer" not in checkpoint["learner"]:
+                log(f"optimizer: fresh ({self.ckpt_path} holds no optimizer state: a stage's end, branched from)")
             self.counters.update({"stage_evaluated": True, **checkpoint["counters"]})
             self.epsilon = float(checkpoint["epsilon"])
             restore_rng(checkpoint["rng"], self.rng)

@@ -107,6 +107,12 @@ class PickupNameSwap(gym.Wrapper):
     of the sentence, says what to pick up. Only training text is used, so the held-out
     descriptions stay unseen.
 
+    ``task_p``: the same for the seen place and slice task types: with this probability such an
+    episode is described by one of ``language.renamed_task_descriptions(task)``, the training
+    descriptions of the seen types of its kind with their two objects renamed to the episode's
+    (never into an unseen type, which would leak it into training). 0 (the default) draws no
+    random number for them, so runs without it repeat as before.
+
     The wrapper draws the episode's task itself (uniformly over the env's task types, as the env
     does) from its own generator, seeded from ``reset(seed=...)``, so a seeded run repeats
     itself. Place and slice episodes, and resets given a task or an instruction, pass through.
@@ -117,18 +123,20 @@ class PickupNameSwap(gym.Wrapper):
     curriculum's later stage keeps a share of pickups, so that they are not forgotten). None:
     uniformly over all the env's types."""
 
-    def __init__(self, env: gym.Env, p: float, pickup_share: float | None = None):
+    def __init__(self, env: gym.Env, p: float, pickup_share: float | None = None, task_p: float = 0.0):
         super().__init__(env)
-        if isinstance(p, bool) or not isinstance(p, (int, float)) or not 0.0 <= p <= 1.0:
-            raise ValueError(f"PickupNameSwap: p must be a probability in [0, 1]; got {p!r}")
+        for name, value in (("p", p), ("task_p", task_p)):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= value <= 1.0:
+                raise ValueError(f"PickupNameSwap: {name} must be a probability in [0, 1]; got {value!r}")
         core = getattr(env.unwrapped, "core", None)
         if not isinstance(core, KitchenCore):
             raise TypeError(f"PickupNameSwap wraps a kitchen_mj Kitchen env; got {env.unwrapped!r}")
         if core.split != "train":
             raise ValueError(f"PickupNameSwap is for the train split, whose descriptions it renames; got "
                              f"split {core.split!r}, whose descriptions must stay as they are")
-        self.p = float(p)
+        self.p, self.task_p = float(p), float(task_p)
         self.tasks = tuple(t.name for t in core.choices)
+        self.seen = frozenset(t.name for t in core.choices if t.tag == "seen")
         self.groups = (tuple(t for t in self.tasks if t.startswith("pickup ")),
                        tuple(t for t in self.tasks if not t.startswith("pickup ")))
         if pickup_share is not None:
@@ -158,5 +166,8 @@ class PickupNameSwap(gym.Wrapper):
             verb, _, obj = options["task"].partition(" ")
             if verb == "pickup" and self.rng.random() < self.p:
                 pool = language.renamed_pickup_descriptions(obj)
+                options["instruction"] = pool[self.rng.integers(len(pool))]
+            elif options["task"] in self.seen and self.task_p > 0 and self.rng.random() < self.task_p:
+                pool = language.renamed_task_descriptions(options["task"])
                 options["instruction"] = pool[self.rng.integers(len(pool))]
         return self.env.reset(seed=seed, options=options)

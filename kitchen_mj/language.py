@@ -401,3 +401,78 @@ def renamed_pickup_descriptions(obj: str) -> tuple[str, ...]:
         for d in descriptions(split="train", task=f"pickup {old}"):
             out.append(d.text if old == obj else rename_pickup_object(d.text, old, obj))
     return tuple(out)
+
+
+# --------------------------------------------------------------------------
+# Task renaming (the same augmentation for the two-subgoal task types)
+# --------------------------------------------------------------------------
+
+#: How the descriptions of the place and slice tasks name each object that fills one of their two
+#: roles: the pickup names, plus the pan ("frying pan") and the bread as "the loaf" alone.
+TASK_OBJECT_NAMES: Mapping[str, tuple[str, str]] = {
+    **PICKUP_OBJECT_NAMES,
+    "bread": (r"loaf of bread|bread|loaf", "bread"),
+    "pan": (r"frying pan|pan", "pan"),
+}
+
+
+def _seen_two_subgoal_task(task: str) -> tuple[str, str, str]:
+    """(verb, object, target) of a seen place or slice task type, else ``ValueError``."""
+    from kitchen_mj import tasks as tasks_mod  # tasks imports world; language stays import-light
+
+    t = tasks_mod.TASKS_BY_NAME.get(task)
+    if t is None or t.tag != "seen":
+        seen = [x.name for x in tasks_mod.TASKS if x.tag == "seen"]
+        raise ValueError(f"task renaming is for the seen place and slice task types (an unseen one would "
+                         f"leak into training); got {task!r}; valid: {', '.join(seen)}")
+    return t.kind, t.obj, t.target
+
+
+def rename_task_objects(text: str, old: Mapping[str, str]) -> str:
+    """``text`` with every mention of each key of ``old`` (a ``TASK_OBJECT_NAMES`` key) renamed to
+    its value, all in one pass (so apple -> potato and potato -> apple swap). Each old object must
+    be named, else ``ValueError``; other objects' names are left alone."""
+    for o in (*old, *old.values()):
+        if o not in TASK_OBJECT_NAMES:
+            raise ValueError(f"unknown object {o!r}; valid: {', '.join(TASK_OBJECT_NAMES)}")
+    groups = {f"o{i}": o for i, o in enumerate(old)}
+    pattern = re.compile("|".join(rf"(?P<{g}>\b(?:{TASK_OBJECT_NAMES[o][0]})\b)" for g, o in groups.items()),
+                         re.IGNORECASE)
+    seen: set[str] = set()
+
+    def put(m: re.Match) -> str:
+        seen.add(groups[m.lastgroup])
+        return TASK_OBJECT_NAMES[old[groups[m.lastgroup]]][1]
+
+    out = pattern.sub(put, text)
+    missing = [o for o in old if o not in seen]
+    if missing:
+        raise ValueError(f"{text!r} does not name the {' or the '.join(missing)}")
+    return out
+
+
+@functools.lru_cache(maxsize=None)
+def renamed_task_descriptions(task: str) -> tuple[str, ...]:
+    """Every ``train`` description of every seen task type of ``task``'s kind (place or slice), with
+    its two objects renamed to ``task``'s (its own four unchanged): descriptions of a seen task made
+    only from training text, so no held-out description or task type enters through them. A
+    description that already names one of the new objects in another role (a landmark: "the potato
+    between the lettuce and the tomato", renamed to slice the tomato) is left out, as it would
+    name that object twice."""
+    from kitchen_mj import tasks as tasks_mod
+
+    kind, obj, target = _seen_two_subgoal_task(task)
+    out = []
+    for t in tasks_mod.TASKS:
+        if t.tag != "seen" or t.kind != kind:
+            continue
+        for d in descriptions(split="train", task=t.name):
+            if t.name == task:
+                out.append(d.text)
+                continue
+            rename = {t.obj: obj, t.target: target}
+            landmarks = [new for old, new in rename.items() if new not in rename
+                         and re.search(rf"\b(?:{TASK_OBJECT_NAMES[new][0]})\b", d.text, re.IGNORECASE)]
+            if not landmarks:
+                out.append(rename_task_objects(d.text, rename))
+    return tuple(out)

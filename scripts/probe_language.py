@@ -5,6 +5,7 @@
     python scripts/probe_language.py --word-dropout 0 --name-swap 0,0.8   # with renamed descriptions
     python scripts/probe_language.py --checkpoint runs/A/checkpoint.pt   # a trained agent's reading
     python scripts/probe_language.py --checkpoint weights/ours.pt --tags seen,obj_obj,task_obj   # per subgoal
+    python scripts/probe_language.py --stage place_slice --text-encoder bigru --name-swap 0.8 --task-swap 0,0.3,0.8
 
 A seconds-to-minutes stand-in for a 60-minute RL run, for choosing the text encoder and word
 dropout. It builds model "ours" (agent.models) and trains only the part of it that decides
@@ -21,6 +22,11 @@ bigru + 0.2: 0.67 (s.e. 0.03 each); the 60-minute RL runs of the README got 0.55
 ``--name-swap P`` trains as train.py's ``--name-swap P`` describes the episodes: at each step each
 description is, with probability P, renamed to a random pickup object
 (``language.rename_pickup_object``) and labelled with that object. The README has the figures.
+
+``--stage place_slice`` fits both subgoals' objects of the seen place and slice types' training
+descriptions (with the pickups', as the curriculum has both) and scores each subgoal on every split,
+among the objects of that subgoal's role; ``--task-swap P`` renames a description, with probability
+P at each step, as train.py's ``--task-swap`` does (``language.renamed_task_descriptions``).
 
 ``--checkpoint`` trains nothing: for a trained agent (an attention model), it prints, for every
 pickup description, the word with the most first-subgoal attention and the pickup-able object
@@ -127,6 +133,110 @@ def probe(text_encoder: str, dropout: float, seed: int, data, vocab_size: int, s
     return train_acc, hits
 
 
+def two_subgoal_data(encoder: ObsEncoder):
+    """The place and slice descriptions as (tokens, subgoal-1 object ids, subgoal-2 object ids, texts, task
+    names) per split (train and unseen_desc: the seen types'; obj_obj, task_obj: the unseen types'), and
+    under "pool" each seen type's ``language.renamed_task_descriptions`` as tokens (task name -> (n, L))."""
+    out = {s: ([], [], [], [], []) for s in language.SPLITS}
+    pools = {}
+    for task in (t for t in tasks_mod.TASKS if t.kind != "pickup"):
+        for d in language.load_instructions()[task.name]:
+            tok, y0, y1, texts, names = out[d.split]
+            tok.append(encoder.encode_text(d.text))
+            y0.append(world.OBJECT_IDS[task.subgoals[0][1]])
+            y1.append(world.OBJECT_IDS[task.subgoals[1][1]])
+            texts.append(d.text)
+            names.append(task.name)
+        if task.tag == "seen":
+            pools[task.name] = np.stack([encoder.encode_text(t) for t in language.renamed_task_descriptions(task.name)])
+    data = {k: (torch.as_tensor(np.stack(t)), torch.as_tensor(a), torch.as_tensor(b), x, n)
+            for k, (t, a, b, x, n) in out.items()}
+    data["pool"] = pools
+    return data
+
+
+def fit_two_subgoals(text_encoder: str, seed: int, pickups, data, vocab_size: int, steps: int, lr: float,
+                     name_swap: float, task_swap: float):
+    """Model "ours" whose text pathway was trained to name both subgoals' objects of the seen place/slice
+    types' training descriptions (and the pickups' object, as the curriculum has both). ``task_swap``: each
+    step, each place/slice description is, with this probability, replaced by a random one of its task's
+    ``renamed_task_descriptions`` (what train.py's --task-swap does to the episodes); ``name_swap`` as
+    for the pickups."""
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    cfg = ModelConfig("ours", num_objects=world.NUM_OBJECTS, vocab_size=vocab_size, encoder="small",
+                      text_encoder=text_encoder)
+    model = build_model(cfg)
+    params = [p for m in (model.text, model.subgoal_embedding, model.subgoal_attention, model.f_int_o,
+                          model.object_embedding) for p in m.parameters()]
+    opt = torch.optim.Adam(params, lr=lr)
+    px, py, _ = pickups["train"]
+    renamed, renamed_ids = pickups["renamed"]
+    x, y0, y1, _, names = data["train"]
+    prow = np.arange(len(py))
+    for _ in range(steps):
+        ptok, ptarget = px.numpy().copy(), py
+        if name_swap > 0:
+            swap = rng.random(len(py)) < name_swap
+            new = rng.integers(0, len(renamed_ids), len(py))
+            ptok = np.where(swap[:, None], renamed[prow, new], ptok)
+            ptarget = torch.where(torch.as_tensor(swap), renamed_ids[torch.as_tensor(new)], py)
+        tok = x.numpy().copy()
+        if task_swap > 0:
+            for i in np.flatnonzero(rng.random(len(names)) < task_swap):
+                pool = data["pool"][names[i]]
+                tok[i] = pool[rng.integers(len(pool))]
+        tok = torch.as_tensor(tok)
+        loss = (F.cross_entropy(object_logits(model, torch.as_tensor(ptok)), ptarget - 1)
+                + F.cross_entropy(object_logits(model, tok, subgoals_done=0), y0 - 1)
+                + F.cross_entropy(object_logits(model, tok, subgoals_done=1), y1 - 1))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    return model.eval()
+
+
+def score_two_subgoals(model, data) -> dict[str, np.ndarray]:
+    """Per split, a (descriptions, 2) array: whether f_int^o ranks each subgoal's object first among
+    ``role_objects`` of that subgoal in the task types of its kind (what the action mask narrows to)."""
+    out = {}
+    with torch.no_grad():
+        for split in language.SPLITS:
+            x, y0, y1, _, names = data[split]
+            hits = np.zeros((len(names), 2))
+            for k, y in enumerate((y0, y1)):
+                logits = object_logits(model, x, subgoals_done=k)
+                for i, name in enumerate(names):
+                    choices = role_objects(tasks_mod.get_task(name).kind, k)
+                    ids = [world.OBJECT_IDS[o] - 1 for o in choices]
+                    hits[i, k] = ids[int(logits[i, ids].argmax())] == int(y[i]) - 1
+            out[split] = hits
+    return out
+
+
+def probe_two_subgoals(a, encoders, swaps, task_swaps) -> int:
+    enc = ObsEncoder()
+    pickups, data = pickup_data(enc), two_subgoal_data(enc)
+    print(f"{'text encoder':12s} {'name swap':>9s} {'task swap':>9s}  " + "  ".join(
+          f"{s + ' 1st/2nd':>17s}" for s in language.SPLITS) + "  (± s.e. over "
+          f"{a.seeds} seeds; each subgoal's object among its role's objects)")
+    for e, sw, ts in ((e, sw, ts) for e in encoders for sw in swaps for ts in task_swaps):
+        runs = [score_two_subgoals(fit_two_subgoals(e, s, pickups, data, len(enc.vocab), a.steps, a.lr, sw, ts), data)
+                for s in range(a.seeds)]
+        cells = []
+        for split in language.SPLITS:
+            m = np.array([r[split].mean(0) for r in runs])  # (seeds, 2)
+            se = m.std(0, ddof=1) / np.sqrt(len(m)) if len(m) > 1 else np.full(2, np.nan)
+            cells.append(f"{m[:, 0].mean():.2f}/{m[:, 1].mean():.2f} ±{max(se):.2f}")
+        print(f"{e:12s} {sw:9.2f} {ts:9.2f}  " + "  ".join(f"{c:>17s}" for c in cells), flush=True)
+        if a.per_description:
+            for split in ("unseen_desc", "obj_obj", "task_obj"):
+                per = np.mean([r[split] for r in runs], axis=0)
+                for t, n, (h0, h1) in zip(data[split][3], data[split][4], per):
+                    print(f"    {split:11s} {h0:4.2f} {h1:4.2f}  {n:30s} {t}")
+    return 0
+
+
 PICKUP_NAMES = {  # the words that name each pickup task's object in the descriptions
     "apple": {"apple"}, "bread": {"bread", "loaf"}, "butterknife": {"butter", "knife"}, "knife": {"knife"},
     "lettuce": {"lettuce"}, "plate": {"plate"}, "pot": {"pot"}, "potato": {"potato"}, "spoon": {"spoon"},
@@ -201,6 +311,12 @@ def main(argv=None) -> int:
     p.add_argument("--name-swap", default="0",
                    help="comma-separated probabilities in [0, 1] of renaming a description to another pickup "
                         "object at each step (train.py's --name-swap)")
+    p.add_argument("--stage", default="pickup", choices=("pickup", "place_slice"),
+                   help="pickup: name the pickups' object; place_slice: name both subgoals' objects of the place and "
+                        "slice descriptions (trained on the seen types' training descriptions and the pickups')")
+    p.add_argument("--task-swap", default="0",
+                   help="with --stage place_slice: comma-separated probabilities of describing a place/slice "
+                        "description by another of its task's renamed ones (train.py's --task-swap)")
     p.add_argument("--seeds", type=int, default=10, help="runs per setting (seeds 0..n-1)")
     p.add_argument("--steps", type=int, default=600, help="full-batch Adam steps per run")
     p.add_argument("--lr", type=float, default=1e-3)
@@ -235,6 +351,14 @@ def main(argv=None) -> int:
     if a.seeds < 1 or a.steps < 1:
         p.error("--seeds and --steps must be >= 1")
     torch.set_num_threads(1)
+    if a.stage == "place_slice":
+        try:
+            task_swaps = [float(r) for r in a.task_swap.split(",")]
+        except ValueError:
+            p.error(f"--task-swap: expected comma-separated numbers in [0, 1], got {a.task_swap!r}")
+        if any(not 0.0 <= r <= 1.0 for r in task_swaps):
+            p.error(f"--task-swap: probabilities must be in [0, 1], got {a.task_swap!r}")
+        return probe_two_subgoals(a, encoders, swaps, task_swaps)
     enc = ObsEncoder()
     data = pickup_data(enc)
     texts = data["unseen_desc"][2]

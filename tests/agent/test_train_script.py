@@ -315,6 +315,12 @@ def test_resume_keeps_renaming_off_for_a_checkpoint_older_than_it():
     # called from Python with nothing marked as given (the saved config holds resume=False)
     r = resumed(TrainConfig(run_name="new", resume=True), newer)
     assert r.name_swap == 0.5 and r.seed == 7 and r.resume
+    # --task-swap (off by default) stays off for a run from before it, and a branch can turn it on
+    assert resumed(TrainConfig(run_name="x", resume=True, task_swap=0.5), {**old_config, "task_swap": 0.0}).task_swap == 0.0
+    args, given = config.parse_args(["--run-name", "branch", "--resume", "--task-swap", "0.5"])
+    assert resumed(args, {k: v for k, v in old_config.items() if k != "task_swap"}, given).task_swap == 0.5
+    args, given = config.parse_args(["--run-name", "branch", "--resume"])
+    assert resumed(args, {k: v for k, v in old_config.items() if k != "task_swap"}, given).task_swap == 0.0
 
 
 def test_renaming_wraps_only_training_envs_of_a_stage_with_pickups():
@@ -372,6 +378,7 @@ def test_renaming_wraps_only_training_envs_of_a_stage_with_pickups():
     (["--text-encoder", "lstm"], "--text-encoder must be one of gru, bigru, got 'lstm'"),
     (["--average-horizon", "3"], "--average-horizon must be 0 (no average) or at least 4 updates, got 3"),
     (["--name-swap", "1.5"], "--name-swap must be a probability in [0, 1], got 1.5"),
+    (["--task-swap", "-0.1"], "--task-swap must be a probability in [0, 1], got -0.1"),
     (["--mod", "rnn"], "unrecognized arguments: --mod rnn"),  # no abbreviations: not read as --model
 ])
 def test_bad_arguments_exit_with_a_message(bad, message):

@@ -62,6 +62,21 @@ def test_trainer_runs_a_few_hundred_steps_in_each_mode_and_resumes(tmp_path, mod
     assert kept["counters"]["stage"] == 0 and kept["counters"]["env_steps"] >= 200 and "optimizer" not in kept["learner"]
     policy = GreedyPolicy.from_checkpoint(stage_end, weights="averaged")
     assert policy.config.name == "ours"
+    if mode == "frozen":  # a new run branches from that stage's end: a fresh optimizer, its own next-stage settings
+        import shutil
+
+        (tmp_path / "branch").mkdir()
+        shutil.copy(stage_end, tmp_path / "branch" / "checkpoint.pt")
+        lines = []
+        branch = Trainer(dataclasses.replace(cfg, run_name="branch", resume=True, task_swap=1.0),
+                         given={"run_name", "task_swap"}, log=lines.append)
+        assert any(line.startswith("optimizer: fresh") for line in lines), lines
+        assert branch.cfg.task_swap == 1.0 and branch.cfg.run_name == "branch"
+        assert branch.counters["env_steps"] == kept["counters"]["env_steps"] and branch.learner.updates > 0
+        out = branch.train()
+        branch.close()
+        assert out["finished"] and out["stage"] == 1 and out["updates"] > kept["learner"]["updates"]
+        assert (tmp_path / "branch" / "checkpoint.pt").exists() and (tmp_path / f"lib_{mode}" / "checkpoint.pt").exists()
     # a finished run resumed trains no further
     idle = Trainer(dataclasses.replace(cfg, resume=True), log=_quiet)
     assert idle.train()["env_steps"] == last["env_steps"]

@@ -546,3 +546,38 @@ def test_pickup_name_swap_refuses_held_out_splits_and_bad_probabilities(kwargs, 
         PickupNameSwap(gymnasium.make("kitchen_mj/Kitchen-v0", **kwargs), p)
     with pytest.raises(TypeError, match="wraps a kitchen_mj Kitchen env"):
         PickupNameSwap(gymnasium.make("CartPole-v1"), 0.5)
+
+
+def test_name_swap_task_p_describes_seen_place_slice_episodes_with_renamed_training_descriptions():
+    """task_p = 1: every seen place/slice episode's instruction is one of its task's renamed
+    training descriptions (often another task's, renamed), the task that pays stays the episode's,
+    a seed repeats the episodes; pickups keep their own renaming (p); task_p = 0 leaves each
+    episode its own task's descriptions."""
+    from kitchen_mj.envs import PickupNameSwap
+
+    def episodes(p, task_p, seed, n=40, tasks="place_slice"):
+        e = PickupNameSwap(gymnasium.make("kitchen_mj/Kitchen-v0", tasks=tasks), p, task_p=task_p)
+        out = [(e.reset(seed=seed)[0]["instruction"], e.unwrapped.core.task.name)]
+        out += [(e.reset()[0]["instruction"], e.unwrapped.core.task.name) for _ in range(n - 1)]
+        return [(task, text) for text, task in out]
+
+    eps = episodes(0.0, 1.0, seed=3)
+    borrowed = 0
+    for task, text in eps:
+        assert text in language.renamed_task_descriptions(task), (task, text)
+        borrowed += text not in {d.text for d in language.descriptions(split="train", task=task)}
+    assert borrowed >= 25 and len({t for t, _ in eps}) >= 8
+    assert episodes(0.0, 1.0, seed=3) == eps and episodes(0.0, 1.0, seed=4) != eps
+    # off: each episode described by one of its own task's training descriptions (the first
+    # episode's task is drawn before any renaming draw, so it is the same)
+    off = episodes(0.0, 0.0, seed=3)
+    assert off[0][0] == eps[0][0]
+    for task, text in off:
+        assert text in {d.text for d in language.descriptions(split="train", task=task)}, (task, text)
+    # with pickups in the mix, the pickups are renamed by p alone
+    for task, text in episodes(1.0, 1.0, seed=5, tasks=None):
+        pool = language.renamed_pickup_descriptions(task.split()[1]) if task.startswith("pickup ") \
+            else language.renamed_task_descriptions(task)
+        assert text in pool, (task, text)
+    with pytest.raises(ValueError, match="task_p must be a probability"):
+        PickupNameSwap(gymnasium.make("kitchen_mj/Kitchen-v0"), 0.5, task_p=1.5)

@@ -413,3 +413,57 @@ def test_rename_pickup_object_refuses_unknown_objects_and_texts_without_the_obje
         L.rename_pickup_object("Pick up the fork.", "fork", "pot")
     with pytest.raises(ValueError, match="valid: apple"):
         L.renamed_pickup_descriptions("pan")
+
+
+def test_renamed_task_descriptions_rename_both_objects_into_seen_types_only():
+    """Each seen place or slice type gets the training descriptions of the seen types of its kind
+    with both objects renamed to its own (its own four unchanged): each names its two objects, no
+    old object is left in either role, every word is a training word, no held-out description is
+    among them, and a description that names a new object as a landmark is left out."""
+    from kitchen_mj import tasks as tasks_mod
+
+    vocab = L.default_vocabulary()
+    held_out = {d.text for d in descriptions() if d.split != "train"}
+    seen = [t for t in tasks_mod.TASKS if t.tag == "seen"]
+    assert len(seen) == 15
+    for t in seen:
+        pool = L.renamed_task_descriptions(t.name)
+        own = [d.text for d in descriptions(split="train", task=t.name)]
+        same_kind = [s for s in seen if s.kind == t.kind]
+        assert set(own) <= set(pool) and len(own) == 4
+        assert 4 * len(same_kind) - 6 <= len(pool) <= 4 * len(same_kind), (t.name, len(pool))
+        for text in pool:
+            tokens = L.tokenize(text)
+            assert _mentions(tokens, t.obj) and _mentions(tokens, t.target), (t.name, text)
+            assert all(w in vocab for w in tokens), text
+            assert text not in held_out, text
+        for s in same_kind:
+            if s is t:
+                continue
+            for d in descriptions(split="train", task=s.name):
+                new = {t.obj, t.target} - {s.obj, s.target}
+                if any(_mentions(L.tokenize(d.text), o) for o in new):  # a landmark already: left out
+                    continue
+                renamed = L.rename_task_objects(d.text, {s.obj: t.obj, s.target: t.target})
+                assert renamed in pool, renamed
+                for gone in {s.obj, s.target} - {t.obj, t.target}:
+                    assert not _mentions(L.tokenize(renamed), gone), (d.text, renamed)
+    # both roles at once: apple -> potato and potato -> apple would swap, not collapse
+    assert L.rename_task_objects("Put the apple by the potato.", {"apple": "potato", "potato": "apple"}) == \
+        "Put the potato by the apple."
+    assert L.rename_task_objects("Cut the loaf with the butter knife.", {"bread": "tomato", "butterknife": "knife"}) == \
+        "Cut the tomato with the knife."
+    assert L.rename_task_objects("Drop the spoon in the frying pan.", {"spoon": "apple", "pan": "pot"}) == \
+        "Drop the apple in the pot."
+    # the landmark rule: "the potato between the lettuce and the tomato" never becomes "the tomato ... the tomato"
+    assert not any(text.lower().count("tomato") > 1 for text in L.renamed_task_descriptions("slice tomato with knife"))
+
+
+def test_task_renaming_refuses_unseen_types_unknown_objects_and_texts_without_them():
+    for bad in ("place knife in pot", "slice potato with knife", "pickup apple", "make toast"):
+        with pytest.raises(ValueError, match="seen place and slice task types"):
+            L.renamed_task_descriptions(bad)
+    with pytest.raises(ValueError, match="does not name the pan"):
+        L.rename_task_objects("Drop the spoon in the pot.", {"spoon": "apple", "pan": "plate"})
+    with pytest.raises(ValueError, match="unknown object 'fork'"):
+        L.rename_task_objects("Drop the fork in the pot.", {"fork": "apple"})

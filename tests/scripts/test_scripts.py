@@ -114,6 +114,20 @@ def test_probe_language_fits_the_training_descriptions_and_scores_held_out_ones(
         assert res.returncode == 2 and says in res.stderr, res.stderr
 
 
+def test_probe_language_place_slice_scores_both_subgoals_on_every_split():
+    out = run("scripts/probe_language.py", "--stage", "place_slice", "--text-encoder", "bigru", "--seeds", "1",
+              "--steps", "150", "--name-swap", "0.8", "--task-swap", "0,0.5")
+    rows = [line.split() for line in out.splitlines() if line.split()[:1] == ["bigru"]]
+    assert [(r[1], r[2]) for r in rows] == [("0.80", "0.00"), ("0.80", "0.50")], out
+    for r in rows:  # four splits, each "first/second ±s.e."
+        cells = [tuple(float(x) for x in c.split("/")) for c in r[3::2]]
+        assert len(cells) == 4 and all(0.0 <= x <= 1.0 for c in cells for x in c), out
+        assert min(cells[0]) >= 0.95, out  # the training descriptions are fitted
+    res = subprocess.run([sys.executable, "scripts/probe_language.py", "--stage", "place_slice", "--task-swap", "x"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and "--task-swap: expected comma-separated numbers" in res.stderr, res.stderr
+
+
 def test_probe_language_refuses_a_file_that_is_no_checkpoint(tmp_path):
     (tmp_path / "notes.pt").write_text("hello")
     for path, says in ((tmp_path / "notes.pt", "not a checkpoint"), (tmp_path / "none.pt", "no such file")):
