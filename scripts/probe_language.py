@@ -90,11 +90,9 @@ def object_logits(model, tokens: torch.Tensor, with_attention: bool = False, sub
     return (logits, w) if with_attention else logits
 
 
-def fit_text_pathway(text_encoder: str, dropout: float, seed: int, data, vocab_size: int, steps: int, lr: float,
-                     name_swap: float = 0.0):
-    """Model "ours" whose text pathway was trained to name the training descriptions' objects.
-    ``name_swap``: at each step, each description is, with this probability, renamed to a random
-    pickup object and labelled with it (what train.py's --name-swap does to the episodes)."""
+def text_pathway_model(text_encoder: str, seed: int, vocab_size: int, lr: float):
+    """A seeded model "ours", an Adam over its text pathway alone (token embeddings, GRU, subgoal
+    attention, f_int^o, object embeddings), and the numpy generator of that seed."""
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     cfg = ModelConfig("ours", num_objects=world.NUM_OBJECTS, vocab_size=vocab_size, encoder="small",
@@ -102,17 +100,31 @@ def fit_text_pathway(text_encoder: str, dropout: float, seed: int, data, vocab_s
     model = build_model(cfg)
     params = [p for m in (model.text, model.subgoal_embedding, model.subgoal_attention, model.f_int_o,
                           model.object_embedding) for p in m.parameters()]
-    opt = torch.optim.Adam(params, lr=lr)
+    return model, cfg, torch.optim.Adam(params, lr=lr), rng
+
+
+def pickup_batch(data, rng: np.random.Generator, name_swap: float):
+    """The pickup training descriptions' tokens (numpy, a copy) and object ids, each renamed with
+    probability ``name_swap`` to a random pickup object and labelled with it."""
     x, y, _ = data["train"]
-    renamed, renamed_ids = data["renamed"]
-    rows = np.arange(len(y))
+    tok, target = x.numpy().copy(), y
+    if name_swap > 0:
+        renamed, renamed_ids = data["renamed"]
+        swap = rng.random(len(y)) < name_swap
+        new = rng.integers(0, len(renamed_ids), len(y))
+        tok = np.where(swap[:, None], renamed[np.arange(len(y)), new], tok)
+        target = torch.where(torch.as_tensor(swap), renamed_ids[torch.as_tensor(new)], y)
+    return tok, target
+
+
+def fit_text_pathway(text_encoder: str, dropout: float, seed: int, data, vocab_size: int, steps: int, lr: float,
+                     name_swap: float = 0.0):
+    """Model "ours" whose text pathway was trained to name the training descriptions' objects.
+    ``name_swap``: at each step, each description is, with this probability, renamed to a random
+    pickup object and labelled with it (what train.py's --name-swap does to the episodes)."""
+    model, cfg, opt, rng = text_pathway_model(text_encoder, seed, vocab_size, lr)
     for _ in range(steps):
-        tok, target = x.numpy().copy(), y
-        if name_swap > 0:
-            swap = rng.random(len(y)) < name_swap
-            new = rng.integers(0, len(renamed_ids), len(y))
-            tok = np.where(swap[:, None], renamed[rows, new], tok)
-            target = torch.where(torch.as_tensor(swap), renamed_ids[torch.as_tensor(new)], y)
+        tok, target = pickup_batch(data, rng, name_swap)
         word_dropout({"obs": {"tokens": tok}, "next_obs": {"tokens": tok.copy()}}, dropout, rng)
         loss = F.cross_entropy(object_logits(model, torch.as_tensor(tok)), target - 1)
         opt.zero_grad()
@@ -162,25 +174,10 @@ def fit_two_subgoals(text_encoder: str, seed: int, pickups, data, vocab_size: in
     step, each place/slice description is, with this probability, replaced by a random one of its task's
     ``renamed_task_descriptions`` (what train.py's --task-swap does to the episodes); ``name_swap`` as
     for the pickups."""
-    torch.manual_seed(seed)
-    rng = np.random.default_rng(seed)
-    cfg = ModelConfig("ours", num_objects=world.NUM_OBJECTS, vocab_size=vocab_size, encoder="small",
-                      text_encoder=text_encoder)
-    model = build_model(cfg)
-    params = [p for m in (model.text, model.subgoal_embedding, model.subgoal_attention, model.f_int_o,
-                          model.object_embedding) for p in m.parameters()]
-    opt = torch.optim.Adam(params, lr=lr)
-    px, py, _ = pickups["train"]
-    renamed, renamed_ids = pickups["renamed"]
+    model, _, opt, rng = text_pathway_model(text_encoder, seed, vocab_size, lr)
     x, y0, y1, _, names = data["train"]
-    prow = np.arange(len(py))
     for _ in range(steps):
-        ptok, ptarget = px.numpy().copy(), py
-        if name_swap > 0:
-            swap = rng.random(len(py)) < name_swap
-            new = rng.integers(0, len(renamed_ids), len(py))
-            ptok = np.where(swap[:, None], renamed[prow, new], ptok)
-            ptarget = torch.where(torch.as_tensor(swap), renamed_ids[torch.as_tensor(new)], py)
+        ptok, ptarget = pickup_batch(pickups, rng, name_swap)
         tok = x.numpy().copy()
         if task_swap > 0:
             for i in np.flatnonzero(rng.random(len(names)) < task_swap):
