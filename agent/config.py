@@ -125,8 +125,8 @@ class TrainConfig:
     """probability of replacing each word of a sampled instruction with <unk> in updates (trains the <unk> embedding that held-out words map to)"""
     name_swap: float = 0.8
     """probability that a pickup training episode is described by another pickup task's training description with its object renamed to this task's (kitchen_mj.envs.PickupNameSwap; 0: off). Training envs only, never evaluation"""
-    task_swap: float = 0.0
-    """probability that a seen place/slice training episode is described by another seen task's training description of its kind (place or slice) with both objects renamed to this task's (kitchen_mj.envs.PickupNameSwap's task_p; 0: off). Training envs only, never evaluation; never into an unseen task type"""
+    task_swap: float = 0.5
+    """probability that a seen place/slice training episode is described by another seen task's training description of its kind (place or slice) with both objects renamed to this task's (kitchen_mj.envs.PickupNameSwap's task_p; 0: off, as before 2026-12-23). Training envs only, never evaluation; never into an unseen task type"""
     reset_replay_each_stage: bool = False
     """empty the replay buffer when a new stage starts (default: keep the earlier stage's data)"""
 
@@ -157,7 +157,7 @@ MODE_PRESETS: dict[str, dict] = {
     "end_to_end": {"torch_threads": 2, "num_envs": 4, "pickup_steps": 500_000, "place_slice_steps": 1_000_000, "pickup_share": 0.0,
                    "buffer_size": 100_000, "batch_size": 32, "replay_ratio": 0.25, "target_update_period": 1000,
                    "average_horizon": 2000, "eval_every": 50_000,
-                   "eval_splits_place_slice": "unseen_desc,obj_obj,task_obj"},
+                   "eval_splits_place_slice": "unseen_desc,obj_obj,task_obj", "task_swap": 0.0},
 }
 
 # Settings added since older checkpoints were written, with the value that trains as those runs did
