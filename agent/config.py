@@ -79,8 +79,8 @@ class TrainConfig:
     """async (one spawned process per env) | sync (in-process; for --num-envs 1 or debugging)"""
     overlap: bool = True
     """with --vector async, step the envs in their processes while the learner updates (off: step, then update)"""
-    background_update: bool = False
-    """run each gradient update in a thread of its own, from one update to the next, while the learner waits for the envs, stores, encodes and acts: acting then uses the weights as of the update before (an actor's copy), and a run gives the same results at any speed of the thread"""
+    background_update: bool = True
+    """run each gradient update in a thread of its own, from one update to the next, while the learner waits for the envs, stores, encodes and acts: acting then uses the weights as of the update before (an actor's copy), and a run gives the same results at any speed of the thread (the frozen mode's default since 2026-12-24: 1.24-1.35x the env steps/s on the AMD EPYC, see docs/speed.md; off: update, then act, as before)"""
     max_steps: int = 0
     """episode time limit in env steps (0: the env's default)"""
 
@@ -157,7 +157,8 @@ MODE_PRESETS: dict[str, dict] = {
     "end_to_end": {"torch_threads": 2, "num_envs": 4, "pickup_steps": 500_000, "place_slice_steps": 1_000_000, "pickup_share": 0.0,
                    "buffer_size": 100_000, "batch_size": 32, "replay_ratio": 0.25, "target_update_period": 1000,
                    "average_horizon": 2000, "eval_every": 50_000,
-                   "eval_splits_place_slice": "unseen_desc,obj_obj,task_obj", "task_swap": 0.0},
+                   "eval_splits_place_slice": "unseen_desc,obj_obj,task_obj", "task_swap": 0.0,
+                   "background_update": False},
 }
 
 # Settings added since older checkpoints were written, with the value that trains as those runs did

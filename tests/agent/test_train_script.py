@@ -321,6 +321,12 @@ def test_resume_keeps_renaming_off_for_a_checkpoint_older_than_it():
     assert resumed(args, {k: v for k, v in old_config.items() if k != "task_swap"}, given).task_swap == 0.5
     args, given = config.parse_args(["--run-name", "branch", "--resume"])
     assert resumed(args, {k: v for k, v in old_config.items() if k != "task_swap"}, given).task_swap == 0.0
+    # updates in a thread of their own (on by default since 2026-12-24) stay off for a run from before
+    assert TrainConfig().background_update
+    args, given = config.parse_args(["--run-name", "old", "--resume"])
+    before = {k: v for k, v in old_config.items() if k != "background_update"}
+    assert resumed(args, before, given).background_update is False
+    assert resumed(args, {**before, "background_update": True}, given).background_update is True
 
 
 def test_renaming_wraps_only_training_envs_of_a_stage_with_pickups():

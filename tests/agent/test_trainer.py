@@ -101,6 +101,8 @@ def test_the_default_config_is_the_frozen_mode_and_finishes_its_budget_in_two_ho
 
     cfg = TrainConfig()
     assert cfg.mode == "frozen" and cfg.curriculum == "pickup,place_slice" and 0 < cfg.pickup_share < 1
+    # updates in a thread of their own in the frozen mode; end to end keeps the loop it was tuned with
+    assert cfg.background_update and not preset("end_to_end").background_update
     data = load_encoder(DEFAULT_ENCODER_WEIGHTS, encoder="small", features=512)
     assert data["record"]["config"]["method"] in ("labels", "reconstruction")
 
