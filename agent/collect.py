@@ -20,7 +20,7 @@ ENV_ID = "kitchen_mj/Kitchen-v0"
 
 
 def env_thunk(split: str, tasks, max_steps: int, ignore_sigint: bool, name_swap: float = 0.0,
-              pickup_share: float | None = None, task_swap: float = 0.0):
+              pickup_share: float | None = None, task_swap: float = 0.0, landmark_swap: float = 0.0):
     """One kitchen env of ``split`` over ``tasks`` (a group name, a list, or None: all of the
     split's), wrapped by ``PickupNameSwap`` where renaming or a pickup share applies."""
     # Ctrl-C is for the learner, which saves and then closes the workers. (AsyncVectorEnv also
@@ -36,8 +36,8 @@ def env_thunk(split: str, tasks, max_steps: int, ignore_sigint: bool, name_swap:
     choices = env.unwrapped.core.choices
     pickups = any(t.kind == "pickup" for t in choices)
     seen = any(t.tag == "seen" for t in choices)
-    if pickup_share is not None or (name_swap > 0 and pickups) or (task_swap > 0 and seen):
-        return PickupNameSwap(env, name_swap, pickup_share=pickup_share, task_p=task_swap)
+    if pickup_share is not None or ((name_swap > 0 or landmark_swap > 0) and pickups) or (task_swap > 0 and seen):
+        return PickupNameSwap(env, name_swap, pickup_share=pickup_share, task_p=task_swap, landmark_p=landmark_swap)
     return env
 
 
@@ -50,14 +50,15 @@ def stage_tasks(stage: str, pickup_share: float) -> tuple[object, float | None]:
 
 
 def make_envs(cfg, stage: str) -> gym.vector.VectorEnv:
-    """The training envs of a stage (``name_swap``, ``task_swap`` and ``pickup_share`` apply to these only)."""
+    """The training envs of a stage (``name_swap``, ``task_swap``, ``landmark_swap`` and ``pickup_share`` apply to
+    these only)."""
     tasks, share = stage_tasks(stage, cfg.pickup_share)
     if cfg.vector == "sync":
         fns = [functools.partial(env_thunk, "train", tasks, cfg.max_steps, False, cfg.name_swap, share,
-                                 cfg.task_swap)] * cfg.num_envs
+                                 cfg.task_swap, cfg.landmark_swap)] * cfg.num_envs
         return gym.vector.SyncVectorEnv(fns, autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP)
     fns = [functools.partial(env_thunk, "train", tasks, cfg.max_steps, True, cfg.name_swap, share,
-                             cfg.task_swap)] * cfg.num_envs
+                             cfg.task_swap, cfg.landmark_swap)] * cfg.num_envs
     # shared_memory=False: gymnasium 1.4 reads a Text space out of shared memory only once, at
     # construction, so with shared memory every batched instruction would stay blank
     # (tests/kitchen_mj/test_vector_env.py shows it). Pipes carry the real instruction.

@@ -127,6 +127,8 @@ class TrainConfig:
     """probability that a pickup training episode is described by another pickup task's training description with its object renamed to this task's (kitchen_mj.envs.PickupNameSwap; 0: off). Training envs only, never evaluation"""
     task_swap: float = 0.5
     """probability that a seen place/slice training episode is described by another seen task's training description of its kind (place or slice) with both objects renamed to this task's (kitchen_mj.envs.PickupNameSwap's task_p; 0: off, as before 2026-12-23). Training envs only, never evaluation; never into an unseen task type"""
+    landmark_swap: float = 0.0
+    """probability that a pickup training episode whose description (renamed or its own) names a landmark ("the toaster") has each landmark replaced by another object's name ("the butter knife between the apple and the lettuce"; kitchen_mj.language.swap_landmarks; 0: off). Training envs only, never evaluation"""
     reset_replay_each_stage: bool = False
     """empty the replay buffer when a new stage starts (default: keep the earlier stage's data)"""
 
@@ -163,7 +165,7 @@ MODE_PRESETS: dict[str, dict] = {
 
 # Settings added since older checkpoints were written, with the value that trains as those runs did
 # (a default that is on now would otherwise switch on halfway through a resumed run).
-ABSENT_FROM_OLDER_CHECKPOINTS = {"name_swap": 0.0, "task_swap": 0.0, "mode": "end_to_end", "pickup_share": 0.0, "encoder_weights": "",
+ABSENT_FROM_OLDER_CHECKPOINTS = {"name_swap": 0.0, "task_swap": 0.0, "landmark_swap": 0.0, "mode": "end_to_end", "pickup_share": 0.0, "encoder_weights": "",
                                  "background_update": False}
 # Settings of older checkpoints that this code no longer has (measured not to pay; ignored on resume).
 RETIRED = ("update_thread", "update_burst")
@@ -259,7 +261,7 @@ def check_config(cfg: TrainConfig) -> list[str]:
         raise SystemExit(f"--amp-bf16 must be auto, on or off; got {cfg.amp_bf16!r}")
     if not 0.0 <= cfg.word_dropout < 1.0:
         raise SystemExit(f"--word-dropout must be in [0, 1), got {cfg.word_dropout}")
-    for name in ("name_swap", "task_swap", "pickup_share"):
+    for name in ("name_swap", "task_swap", "landmark_swap", "pickup_share"):
         if not 0.0 <= getattr(cfg, name) <= 1.0:
             raise SystemExit(f"--{name.replace('_', '-')} must be a probability in [0, 1], got {getattr(cfg, name)}")
     if cfg.pickup_share == 1.0 and "place_slice" in stages:

@@ -118,14 +118,19 @@ class PickupNameSwap(gym.Wrapper):
     itself. Place and slice episodes, and resets given a task or an instruction, pass through.
     Only for envs of the ``train`` split.
 
+    ``landmark_p``: with this probability a pickup episode whose description (renamed or its own)
+    has a landmark has it replaced by another object's name (``language.swap_landmarks``: "the butter
+    knife between the apple and the lettuce"). 0 (the default) draws no random number for it.
+
     ``pickup_share`` (for an env whose task types include pickups and others): the episode is a
     pickup with this probability, else one of the other types, each group drawn uniformly (a
     curriculum's later stage keeps a share of pickups, so that they are not forgotten). None:
     uniformly over all the env's types."""
 
-    def __init__(self, env: gym.Env, p: float, pickup_share: float | None = None, task_p: float = 0.0):
+    def __init__(self, env: gym.Env, p: float, pickup_share: float | None = None, task_p: float = 0.0,
+                 landmark_p: float = 0.0):
         super().__init__(env)
-        for name, value in (("p", p), ("task_p", task_p)):
+        for name, value in (("p", p), ("task_p", task_p), ("landmark_p", landmark_p)):
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= value <= 1.0:
                 raise ValueError(f"PickupNameSwap: {name} must be a probability in [0, 1]; got {value!r}")
         core = getattr(env.unwrapped, "core", None)
@@ -134,7 +139,7 @@ class PickupNameSwap(gym.Wrapper):
         if core.split != "train":
             raise ValueError(f"PickupNameSwap is for the train split, whose descriptions it renames; got "
                              f"split {core.split!r}, whose descriptions must stay as they are")
-        self.p, self.task_p = float(p), float(task_p)
+        self.p, self.task_p, self.landmark_p = float(p), float(task_p), float(landmark_p)
         self.tasks = tuple(t.name for t in core.choices)
         self.seen = frozenset(t.name for t in core.choices if t.tag == "seen")
         self.groups = (tuple(t for t in self.tasks if t.startswith("pickup ")),
@@ -164,9 +169,17 @@ class PickupNameSwap(gym.Wrapper):
                 group = self.groups[0] if self.rng.random() < self.pickup_share else self.groups[1]
                 options["task"] = group[self.rng.integers(len(group))]
             verb, _, obj = options["task"].partition(" ")
-            if verb == "pickup" and self.rng.random() < self.p:
-                pool = language.renamed_pickup_descriptions(obj)
-                options["instruction"] = pool[self.rng.integers(len(pool))]
+            if verb == "pickup":
+                pool = None
+                if self.rng.random() < self.p:
+                    pool = language.renamed_pickup_descriptions(obj)
+                elif self.landmark_p > 0:  # its own description, drawn here so that it can be swapped
+                    pool = [d.text for d in language.descriptions(split="train", task=options["task"])]
+                if pool is not None:
+                    options["instruction"] = pool[self.rng.integers(len(pool))]
+                    if self.landmark_p > 0 and language.has_landmark(options["instruction"]) \
+                            and self.rng.random() < self.landmark_p:
+                        options["instruction"] = language.swap_landmarks(options["instruction"], obj, self.rng)
             elif options["task"] in self.seen and self.task_p > 0 and self.rng.random() < self.task_p:
                 pool = language.renamed_task_descriptions(options["task"])
                 options["instruction"] = pool[self.rng.integers(len(pool))]

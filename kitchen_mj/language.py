@@ -52,6 +52,8 @@ __all__ = [
     "mentions_pickup_object",
     "rename_pickup_object",
     "renamed_pickup_descriptions",
+    "has_landmark",
+    "swap_landmarks",
 ]
 
 PAD, UNK = 0, 1
@@ -401,6 +403,42 @@ def renamed_pickup_descriptions(obj: str) -> tuple[str, ...]:
         for d in descriptions(split="train", task=f"pickup {old}"):
             out.append(d.text if old == obj else rename_pickup_object(d.text, old, obj))
     return tuple(out)
+
+
+#: The landmarks of the pickup tasks' training descriptions: a noun phrase, article included, that
+#: says where the object is ("the chrome toaster", "the sink") and is not itself a pickup object.
+LANDMARK_PHRASE = re.compile(
+    r"\bthe (?:(?:chrome|grey|tall white|black|four) )?"
+    r"(?:sink|toaster|microwave|trashcan|lamp|fridge|stove|oven|spatula|fork|salt and pepper shakers|"
+    r"vegetables|burners|cooktop)\b", re.IGNORECASE)
+
+#: What ``swap_landmarks`` puts in a landmark's place: the pickup objects' names and two more of the
+#: kitchen's objects that the training descriptions name (all training words).
+LANDMARK_NAMES: Mapping[str, str] = {**{o: name for o, (_, name) in PICKUP_OBJECT_NAMES.items()},
+                                     "pan": "frying pan", "mug": "mug"}
+
+
+def has_landmark(text: str) -> bool:
+    """Whether ``text`` has a landmark phrase that ``swap_landmarks`` would replace."""
+    return LANDMARK_PHRASE.search(text) is not None
+
+
+def swap_landmarks(text: str, obj: str, rng) -> str:
+    """``text``, a description of "pickup <obj>", with each landmark phrase (``LANDMARK_PHRASE``)
+    replaced by "the <name>" of another object, drawn with ``rng`` (a numpy Generator) from
+    ``LANDMARK_NAMES`` without ``obj`` and without repeats. A training-time augmentation: in the
+    training text a pickup object is almost never named beside the one to take, so an agent learns
+    that any object name it reads is the target; this puts other objects' names where the landmarks
+    were, so the sentence's role, not the name's presence, says which to take. The landmark is false
+    then (the tomato is not beside the toaster); the words are all training words. Text without a
+    landmark comes back unchanged."""
+    _mention(obj)  # checks the name
+    phrases = LANDMARK_PHRASE.findall(text)
+    if not phrases:
+        return text
+    names = [n for o, n in LANDMARK_NAMES.items() if o != obj]
+    picks = iter(rng.choice(len(names), size=len(phrases), replace=False))
+    return LANDMARK_PHRASE.sub(lambda m: f"the {names[next(picks)]}", text)
 
 
 # --------------------------------------------------------------------------

@@ -370,6 +370,36 @@ def test_renaming_wraps_only_training_envs_of_a_stage_with_pickups():
             env.close()
 
 
+def test_landmark_swap_wraps_the_pickup_envs_and_reaches_their_episodes():
+    """--landmark-swap alone (no renaming) wraps a pickup stage's training envs and swaps landmarks in
+    their episodes' descriptions; the place/slice stage without pickups and the evaluation envs are
+    left as they are; a checkpoint from before it resumes with it off."""
+    from kitchen_mj.envs import PickupNameSwap
+    from kitchen_mj.language import descriptions, has_landmark
+
+    cfg = config.TrainConfig(name_swap=0.0, landmark_swap=1.0, max_steps=0, vector="sync", num_envs=1)
+    envs = collect.make_envs(cfg, "pickup")
+    place_slice = collect.env_thunk("train", "place_slice", 0, False, 0.0, None, 0.0, 1.0)
+    evaluation = collect.make_eval_env(cfg, "train", "pickup")
+    try:
+        assert isinstance(envs.envs[0], PickupNameSwap) and envs.envs[0].landmark_p == 1.0
+        assert not isinstance(place_slice, PickupNameSwap) and not isinstance(evaluation, PickupNameSwap)
+        swapped = 0
+        for seed in range(30):
+            obs, _ = envs.reset(seed=seed)
+            task = envs.envs[0].unwrapped.core.task.name
+            own = {d.text for d in descriptions(split="train", task=task)}
+            swapped += obs["instruction"][0] not in own
+            assert not has_landmark(obs["instruction"][0])
+        assert swapped >= 10
+    finally:
+        for env in (envs, place_slice, evaluation):
+            env.close()
+    old = {k: v for k, v in vars(config.TrainConfig(seed=7)).items() if k != "landmark_swap"}
+    args, given = config.parse_args(["--run-name", "old", "--resume"])
+    assert config.resumed_config(args, old, given).landmark_swap == 0.0
+
+
 @pytest.mark.parametrize("bad, message", [
     (["--model", "transformer"],
      "--model must be one of ours, no_cross_modal, full, rnn, gated_attention, got 'transformer'"),
@@ -385,6 +415,7 @@ def test_renaming_wraps_only_training_envs_of_a_stage_with_pickups():
     (["--average-horizon", "3"], "--average-horizon must be 0 (no average) or at least 4 updates, got 3"),
     (["--name-swap", "1.5"], "--name-swap must be a probability in [0, 1], got 1.5"),
     (["--task-swap", "-0.1"], "--task-swap must be a probability in [0, 1], got -0.1"),
+    (["--landmark-swap", "1.5"], "--landmark-swap must be a probability in [0, 1], got 1.5"),
     (["--mod", "rnn"], "unrecognized arguments: --mod rnn"),  # no abbreviations: not read as --model
 ])
 def test_bad_arguments_exit_with_a_message(bad, message):

@@ -581,3 +581,39 @@ def test_name_swap_task_p_describes_seen_place_slice_episodes_with_renamed_train
         assert text in pool, (task, text)
     with pytest.raises(ValueError, match="task_p must be a probability"):
         PickupNameSwap(gymnasium.make("kitchen_mj/Kitchen-v0"), 0.5, task_p=1.5)
+
+
+def test_pickup_name_swap_landmark_p_swaps_the_landmarks_of_pickup_descriptions():
+    """landmark_p = 1: every pickup episode whose drawn training description (renamed or its own)
+    has a landmark gets other objects' names in its place; the task that pays and its own object's
+    name stay; a seed repeats the episodes; with p = 0 the descriptions are the task's own (swapped);
+    landmark_p = 0 gives exactly the episodes of a wrapper without it."""
+    from kitchen_mj.envs import PickupNameSwap
+
+    def episodes(p, landmark_p, seed, n=40):
+        e = PickupNameSwap(gymnasium.make("kitchen_mj/Kitchen-v0", tasks="pickup"), p, landmark_p=landmark_p)
+        out = [(e.reset(seed=seed)[0]["instruction"], e.unwrapped.core.task.name)]
+        out += [(e.reset()[0]["instruction"], e.unwrapped.core.task.name) for _ in range(n - 1)]
+        e.close()
+        return [(task, text) for text, task in out]
+
+    eps = episodes(0.8, 1.0, seed=3)
+    swapped = 0
+    for task, text in eps:
+        obj = task.split()[1]
+        assert language.mentions_pickup_object(text, obj) and not language.has_landmark(text), (task, text)
+        swapped += text not in language.renamed_pickup_descriptions(obj)
+    assert swapped >= 12
+    assert episodes(0.8, 1.0, seed=3) == eps
+    own = episodes(0.0, 1.0, seed=3)
+    for task, text in own:
+        texts = [d.text for d in language.descriptions(split="train", task=task)]
+        assert text in texts or any(language.has_landmark(t) and text != t for t in texts), (task, text)
+    assert any(text not in {d.text for d in language.descriptions(split="train", task=task)} for task, text in own)
+    plain = PickupNameSwap(gymnasium.make("kitchen_mj/Kitchen-v0", tasks="pickup"), 0.8)
+    first = [(plain.reset(seed=3)[0]["instruction"], plain.unwrapped.core.task.name)]
+    first += [(plain.reset()[0]["instruction"], plain.unwrapped.core.task.name) for _ in range(39)]
+    plain.close()
+    assert [(task, text) for text, task in first] == episodes(0.8, 0.0, seed=3)
+    with pytest.raises(ValueError, match="landmark_p must be a probability"):
+        PickupNameSwap(gymnasium.make("kitchen_mj/Kitchen-v0"), 0.5, landmark_p=2.0)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from collections import Counter
 
 import numpy as np
@@ -467,3 +468,40 @@ def test_task_renaming_refuses_unseen_types_unknown_objects_and_texts_without_th
         L.rename_task_objects("Drop the spoon in the pot.", {"spoon": "apple", "pan": "plate"})
     with pytest.raises(ValueError, match="unknown object 'fork'"):
         L.rename_task_objects("Drop the fork in the pot.", {"fork": "apple"})
+
+
+def test_swap_landmarks_replaces_each_landmark_with_another_objects_name():
+    """swap_landmarks puts "the <name>" of other objects, never the target's and never twice in one
+    text, where the landmarks were; the target's mentions and the rest of the sentence stay; every
+    word is a training word; a text without a landmark comes back unchanged; the draw follows the
+    generator."""
+    vocab = L.default_vocabulary()
+    text = "Go get the spoon by the sink, not the fork."
+    rng = np.random.default_rng(0)
+    outs = {L.swap_landmarks(text, "spoon", rng) for _ in range(200)}
+    assert len(outs) > 20
+    names = {o: n for o, n in L.LANDMARK_NAMES.items()}
+    for out in outs:
+        m = re.fullmatch(r"Go get the spoon by the (.+), not the (.+)\.", out)
+        assert m, out
+        assert m.group(1) != m.group(2) and {m.group(1), m.group(2)} <= set(names.values()) - {"spoon"}, out
+        assert all(w in vocab for w in L.tokenize(out)), out
+    # pickup objects are named as landmarks, which the training text almost never does
+    assert any(L.mentions_pickup_object(o, "tomato") for o in outs)
+    # the chrome toaster goes whole; other words stay
+    assert re.fullmatch(r"Get the butter knife right next to the [a-z ]+\.",
+                        L.swap_landmarks("Get the butter knife right next to the chrome toaster.", "butterknife", rng))
+    plain = "Pick up the potato on the table."
+    assert not L.has_landmark(plain) and L.swap_landmarks(plain, "potato", rng) == plain
+    a, b = (L.swap_landmarks(text, "spoon", np.random.default_rng(7)) for _ in range(2))
+    assert a == b
+    # a good share of the renamed pickup descriptions has a landmark to swap, and the target stays named
+    for obj in L.PICKUP_OBJECT_NAMES:
+        pool = L.renamed_pickup_descriptions(obj)
+        with_landmark = [t for t in pool if L.has_landmark(t)]
+        assert len(with_landmark) >= 15, obj
+        for t in with_landmark:
+            out = L.swap_landmarks(t, obj, rng)
+            assert out != t and L.mentions_pickup_object(out, obj) and not L.has_landmark(out), (t, out)
+    with pytest.raises(ValueError, match="unknown pickup object 'fork'"):
+        L.swap_landmarks(text, "fork", rng)
