@@ -3,6 +3,7 @@
     python scripts/probe_language.py                                   # gru and bigru, word dropout 0 and 0.2
     python scripts/probe_language.py --text-encoder gru --word-dropout 0 --seeds 20 --per-description
     python scripts/probe_language.py --word-dropout 0 --name-swap 0,0.8   # with renamed descriptions
+    python scripts/probe_language.py --text-encoder bigru --word-dropout 0 --name-swap 0.8 --landmark-swap 0,0.5,1
     python scripts/probe_language.py --checkpoint runs/A/checkpoint.pt   # a trained agent's reading
     python scripts/probe_language.py --checkpoint weights/ours.pt --tags seen,obj_obj,task_obj   # per subgoal
     python scripts/probe_language.py --stage place_slice --text-encoder bigru --name-swap 0.8 --task-swap 0,0.3,0.8
@@ -22,6 +23,10 @@ bigru + 0.2: 0.67 (s.e. 0.03 each); the 60-minute RL runs of the README got 0.55
 ``--name-swap P`` trains as train.py's ``--name-swap P`` describes the episodes: at each step each
 description is, with probability P, renamed to a random pickup object
 (``language.rename_pickup_object``) and labelled with that object. The README has the figures.
+
+``--landmark-swap P`` adds train.py's ``--landmark-swap P``: a description (after any renaming) that
+has a landmark ("the toaster") has it, with probability P at each step, replaced by another object's
+name (``language.swap_landmarks``; eight draws per description, made once). docs/agent.md has the figures.
 
 ``--stage place_slice`` fits both subgoals' objects of the seen place and slice types' training
 descriptions (with the pickups', as the curriculum has both) and scores each subgoal on every split,
@@ -56,13 +61,19 @@ from agent.obs import ObsEncoder, word_dropout  # noqa: E402
 from kitchen_mj import language, tasks as tasks_mod, world  # noqa: E402
 
 
+LANDMARK_VARIANTS = 8
+
+
 def pickup_data(encoder: ObsEncoder):
     """(tokens, target ids, texts) of the pickup tasks' train and unseen_desc descriptions, and
     under "renamed" the tokens (numpy, (D, O, L)) of every training description renamed to each pickup
-    object (``language.rename_pickup_object``; its own object: itself) with those objects' ids (O,)."""
+    object (``language.rename_pickup_object``; its own object: itself) with those objects' ids (O,);
+    under "landmarks" ``LANDMARK_VARIANTS`` landmark swaps of each (``language.swap_landmarks``; (D, O, K, L),
+    drawn once from seed 0), whether it has a landmark (D, O), and each description's own object's index (D,)."""
     out = {"train": ([], [], []), "unseen_desc": ([], [], [])}
     objs = sorted(language.PICKUP_OBJECT_NAMES)
-    renamed = []
+    renamed, swapped, has, own = [], [], [], []
+    rng = np.random.default_rng(0)
     for task, descs in language.load_instructions().items():
         if not task.startswith("pickup "):
             continue
@@ -73,10 +84,15 @@ def pickup_data(encoder: ObsEncoder):
             ys.append(world.OBJECT_IDS[obj])
             texts.append(d.text)
             if d.split == "train":
-                renamed.append([encoder.encode_text(d.text if new == obj else language.rename_pickup_object(d.text, obj, new))
-                                for new in objs])
+                texts_o = [d.text if new == obj else language.rename_pickup_object(d.text, obj, new) for new in objs]
+                renamed.append([encoder.encode_text(t) for t in texts_o])
+                swapped.append([[encoder.encode_text(language.swap_landmarks(t, new, rng)) for _ in range(LANDMARK_VARIANTS)]
+                                for t, new in zip(texts_o, objs)])
+                has.append([language.has_landmark(t) for t in texts_o])
+                own.append(objs.index(obj))
     data = {k: (torch.as_tensor(np.stack(t)), torch.as_tensor(y), x) for k, (t, y, x) in out.items()}
     data["renamed"] = (np.array(renamed), torch.as_tensor([world.OBJECT_IDS[o] for o in objs]))
+    data["landmarks"] = (np.array(swapped), np.array(has), np.array(own))
     return data
 
 
@@ -103,28 +119,37 @@ def text_pathway_model(text_encoder: str, seed: int, vocab_size: int, lr: float)
     return model, cfg, torch.optim.Adam(params, lr=lr), rng
 
 
-def pickup_batch(data, rng: np.random.Generator, name_swap: float):
+def pickup_batch(data, rng: np.random.Generator, name_swap: float, landmark_swap: float = 0.0):
     """The pickup training descriptions' tokens (numpy, a copy) and object ids, each renamed with
-    probability ``name_swap`` to a random pickup object and labelled with it."""
+    probability ``name_swap`` to a random pickup object and labelled with it; then, with probability
+    ``landmark_swap``, one with a landmark has it swapped (train.py's --landmark-swap)."""
     x, y, _ = data["train"]
     tok, target = x.numpy().copy(), y
+    rows = np.arange(len(y))
+    _, _, obj = data["landmarks"]
     if name_swap > 0:
         renamed, renamed_ids = data["renamed"]
         swap = rng.random(len(y)) < name_swap
         new = rng.integers(0, len(renamed_ids), len(y))
-        tok = np.where(swap[:, None], renamed[np.arange(len(y)), new], tok)
+        tok = np.where(swap[:, None], renamed[rows, new], tok)
         target = torch.where(torch.as_tensor(swap), renamed_ids[torch.as_tensor(new)], y)
+        obj = np.where(swap, new, obj)
+    if landmark_swap > 0:
+        variants, has, _ = data["landmarks"]
+        swap = (rng.random(len(y)) < landmark_swap) & has[rows, obj]
+        k = rng.integers(0, variants.shape[2], len(y))
+        tok = np.where(swap[:, None], variants[rows, obj, k], tok)
     return tok, target
 
 
 def fit_text_pathway(text_encoder: str, dropout: float, seed: int, data, vocab_size: int, steps: int, lr: float,
-                     name_swap: float = 0.0):
+                     name_swap: float = 0.0, landmark_swap: float = 0.0):
     """Model "ours" whose text pathway was trained to name the training descriptions' objects.
     ``name_swap``: at each step, each description is, with this probability, renamed to a random
     pickup object and labelled with it (what train.py's --name-swap does to the episodes)."""
     model, cfg, opt, rng = text_pathway_model(text_encoder, seed, vocab_size, lr)
     for _ in range(steps):
-        tok, target = pickup_batch(data, rng, name_swap)
+        tok, target = pickup_batch(data, rng, name_swap, landmark_swap)
         word_dropout({"obs": {"tokens": tok}, "next_obs": {"tokens": tok.copy()}}, dropout, rng)
         loss = F.cross_entropy(object_logits(model, torch.as_tensor(tok)), target - 1)
         opt.zero_grad()
@@ -134,9 +159,9 @@ def fit_text_pathway(text_encoder: str, dropout: float, seed: int, data, vocab_s
 
 
 def probe(text_encoder: str, dropout: float, seed: int, data, vocab_size: int, steps: int, lr: float,
-          name_swap: float = 0.0):
+          name_swap: float = 0.0, landmark_swap: float = 0.0):
     """Train one text pathway; returns (train accuracy, per-held-out-description hits)."""
-    model, _ = fit_text_pathway(text_encoder, dropout, seed, data, vocab_size, steps, lr, name_swap)
+    model, _ = fit_text_pathway(text_encoder, dropout, seed, data, vocab_size, steps, lr, name_swap, landmark_swap)
     with torch.no_grad():
         x, y, _ = data["train"]
         train_acc = float((object_logits(model, x).argmax(1) == y - 1).float().mean())
@@ -308,6 +333,9 @@ def main(argv=None) -> int:
     p.add_argument("--name-swap", default="0",
                    help="comma-separated probabilities in [0, 1] of renaming a description to another pickup "
                         "object at each step (train.py's --name-swap)")
+    p.add_argument("--landmark-swap", default="0",
+                   help="comma-separated probabilities in [0, 1] of swapping a description's landmarks for other "
+                        "objects' names at each step (train.py's --landmark-swap)")
     p.add_argument("--stage", default="pickup", choices=("pickup", "place_slice"),
                    help="pickup: name the pickups' object; place_slice: name both subgoals' objects of the place and "
                         "slice descriptions (trained on the seen types' training descriptions and the pickups')")
@@ -345,6 +373,12 @@ def main(argv=None) -> int:
         p.error(f"--name-swap: expected comma-separated numbers in [0, 1], got {a.name_swap!r}")
     if any(not 0.0 <= r <= 1.0 for r in swaps):
         p.error(f"--name-swap: probabilities must be in [0, 1], got {a.name_swap!r}")
+    try:
+        landmarks = [float(r) for r in a.landmark_swap.split(",")]
+    except ValueError:
+        p.error(f"--landmark-swap: expected comma-separated numbers in [0, 1], got {a.landmark_swap!r}")
+    if any(not 0.0 <= r <= 1.0 for r in landmarks):
+        p.error(f"--landmark-swap: probabilities must be in [0, 1], got {a.landmark_swap!r}")
     if a.seeds < 1 or a.steps < 1:
         p.error("--seeds and --steps must be >= 1")
     torch.set_num_threads(1)
@@ -359,14 +393,14 @@ def main(argv=None) -> int:
     enc = ObsEncoder()
     data = pickup_data(enc)
     texts = data["unseen_desc"][2]
-    print(f"{'text encoder':12s} {'dropout':>7s} {'swap':>5s} {'train':>6s} {'held-out':>9s} {'± s.e.':>7s}  "
+    print(f"{'text encoder':12s} {'dropout':>7s} {'swap':>5s} {'lmark':>5s} {'train':>6s} {'held-out':>9s} {'± s.e.':>7s}  "
           f"(n = {a.seeds} seeds, {len(data['train'][1])} train / {len(texts)} held-out descriptions)")
-    for e, r, sw in ((e, r, sw) for e in encoders for r in rates for sw in swaps):
-        runs = [probe(e, r, s, data, len(enc.vocab), a.steps, a.lr, sw) for s in range(a.seeds)]
+    for e, r, sw, lm in ((e, r, sw, lm) for e in encoders for r in rates for sw in swaps for lm in landmarks):
+        runs = [probe(e, r, s, data, len(enc.vocab), a.steps, a.lr, sw, lm) for s in range(a.seeds)]
         train = np.mean([t for t, _ in runs])
         held = np.array([h.mean() for _, h in runs])
         se = held.std(ddof=1) / np.sqrt(len(held)) if len(held) > 1 else float("nan")
-        print(f"{e:12s} {r:7.2f} {sw:5.2f} {train:6.2f} {held.mean():9.2f} {se:7.2f}", flush=True)
+        print(f"{e:12s} {r:7.2f} {sw:5.2f} {lm:5.2f} {train:6.2f} {held.mean():9.2f} {se:7.2f}", flush=True)
         if a.per_description:
             per = np.mean([h for _, h in runs], axis=0)
             for t, v in zip(texts, per):

@@ -266,3 +266,34 @@ def test_bench_train_compare_prints_both_modes_as_one_json_object():
     assert report["frozen"]["encoder"] == "small" and report["end_to_end"]["encoder"] == "nature"
     assert report["ratio"]["samples_per_s"] == pytest.approx(
         report["frozen"]["samples_per_s"] / report["end_to_end"]["samples_per_s"])
+
+
+def test_probe_language_landmark_swap_keeps_labels_and_swaps_only_descriptions_with_landmarks():
+    """The probe's --landmark-swap: each batch keeps every description's label; with probability 1
+    every description (renamed or not) that has a landmark comes with another object's name in its
+    place, and the others are as they were; 0 gives the batch of the code without it."""
+    import importlib.util
+
+    from kitchen_mj import language
+
+    spec = importlib.util.spec_from_file_location("probe_language", ROOT / "scripts" / "probe_language.py")
+    probe = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(probe)
+    enc = probe.ObsEncoder()
+    data = probe.pickup_data(enc)
+    plain_tok, plain_y = probe.pickup_batch(data, np.random.default_rng(1), 0.0)
+    tok, y = probe.pickup_batch(data, np.random.default_rng(1), 0.0, 1.0)
+    assert (y == plain_y).all()
+    texts = data["train"][2]
+    changed = (tok != plain_tok).any(axis=1)
+    assert changed.tolist() == [language.has_landmark(t) for t in texts] and changed.sum() >= 15
+    vocab = enc.vocab
+    for row in np.flatnonzero(changed):
+        words = [vocab.words[i] for i in tok[row] if i != 0]
+        assert "the" in words and any(w in {"apple", "tomato", "mug", "pan", "pot", "knife", "spoon", "bread",
+                                             "lettuce", "potato", "plate"} for w in words)
+    a, b = (probe.pickup_batch(data, np.random.default_rng(2), 0.8, 0.0) for _ in range(2))
+    assert (a[0] == b[0]).all() and (a[1] == b[1]).all()
+    # with renaming, the swap works on the renamed description, whose label is the new object
+    tok, y = probe.pickup_batch(data, np.random.default_rng(3), 1.0, 1.0)
+    assert (y != data["train"][1]).any()
