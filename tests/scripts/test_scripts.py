@@ -100,15 +100,16 @@ def test_probe_language_fits_the_training_descriptions_and_scores_held_out_ones(
     out = run("scripts/probe_language.py", "--seeds", "1", "--steps", "200", "--word-dropout", "0",
               "--name-swap", "0,0.8", "--per-description")
     rows = [line.split() for line in out.splitlines() if line.split()[:1] in (["gru"], ["bigru"])]
-    assert [(r[0], r[2]) for r in rows] == [("gru", "0.00"), ("gru", "0.80"), ("bigru", "0.00"), ("bigru", "0.80")]
+    assert [(r[0], r[2], r[3]) for r in rows] == [("gru", "0.00", "0.00"), ("gru", "0.80", "0.00"),
+                                                  ("bigru", "0.00", "0.00"), ("bigru", "0.80", "0.00")]
     for r in rows:
-        train, held = float(r[3]), float(r[4])
+        train, held = float(r[4]), float(r[5])
         assert train >= 0.95, out  # 40 descriptions, 10 objects: the text pathway can fit them (renamed too)
         assert 0.0 <= held <= 1.0
     per = [line for line in out.splitlines() if line.startswith("    ")]
     assert len(per) == 40 and all(float(p.split()[0]) in (0.0, 1.0) for p in per)
     for bad, says in ((["--text-encoder", "lstm"], "valid: gru, bigru"), (["--word-dropout", "1"], "[0, 1)"),
-                      (["--name-swap", "2"], "[0, 1]")):
+                      (["--name-swap", "2"], "[0, 1]"), (["--landmark-swap", "x"], "--landmark-swap: expected")):
         res = subprocess.run([sys.executable, "scripts/probe_language.py", *bad], cwd=ROOT, capture_output=True,
                              text=True, timeout=60)
         assert res.returncode == 2 and says in res.stderr, res.stderr
