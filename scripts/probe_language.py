@@ -324,6 +324,17 @@ def read_checkpoint(path: str, tags: tuple[str, ...] = ("pickup",)) -> int:
     return 0
 
 
+def probabilities(p: argparse.ArgumentParser, flag: str, text: str) -> list[float]:
+    """``text``, comma-separated probabilities, as floats; else ``p.error`` naming ``flag``."""
+    try:
+        values = [float(r) for r in text.split(",")]
+    except ValueError:
+        p.error(f"{flag}: expected comma-separated numbers in [0, 1], got {text!r}")
+    if any(not 0.0 <= r <= 1.0 for r in values):
+        p.error(f"{flag}: probabilities must be in [0, 1], got {text!r}")
+    return values
+
+
 def main(argv=None) -> int:
     ctrl_c_interrupts()  # also when started as a `&` job, which inherits SIGINT ignored
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -367,28 +378,13 @@ def main(argv=None) -> int:
         p.error(f"--word-dropout: expected comma-separated numbers in [0, 1), got {a.word_dropout!r}")
     if any(not 0.0 <= r < 1.0 for r in rates):
         p.error(f"--word-dropout: rates must be in [0, 1), got {a.word_dropout!r}")
-    try:
-        swaps = [float(r) for r in a.name_swap.split(",")]
-    except ValueError:
-        p.error(f"--name-swap: expected comma-separated numbers in [0, 1], got {a.name_swap!r}")
-    if any(not 0.0 <= r <= 1.0 for r in swaps):
-        p.error(f"--name-swap: probabilities must be in [0, 1], got {a.name_swap!r}")
-    try:
-        landmarks = [float(r) for r in a.landmark_swap.split(",")]
-    except ValueError:
-        p.error(f"--landmark-swap: expected comma-separated numbers in [0, 1], got {a.landmark_swap!r}")
-    if any(not 0.0 <= r <= 1.0 for r in landmarks):
-        p.error(f"--landmark-swap: probabilities must be in [0, 1], got {a.landmark_swap!r}")
+    swaps = probabilities(p, "--name-swap", a.name_swap)
+    landmarks = probabilities(p, "--landmark-swap", a.landmark_swap)
     if a.seeds < 1 or a.steps < 1:
         p.error("--seeds and --steps must be >= 1")
     torch.set_num_threads(1)
     if a.stage == "place_slice":
-        try:
-            task_swaps = [float(r) for r in a.task_swap.split(",")]
-        except ValueError:
-            p.error(f"--task-swap: expected comma-separated numbers in [0, 1], got {a.task_swap!r}")
-        if any(not 0.0 <= r <= 1.0 for r in task_swaps):
-            p.error(f"--task-swap: probabilities must be in [0, 1], got {a.task_swap!r}")
+        task_swaps = probabilities(p, "--task-swap", a.task_swap)
         return probe_two_subgoals(a, encoders, swaps, task_swaps)
     enc = ObsEncoder()
     data = pickup_data(enc)
