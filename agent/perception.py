@@ -89,13 +89,17 @@ def _relative_positions(sim, oids: np.ndarray) -> np.ndarray:
 
 
 def collect_frames(frames: int, seed: int, expert_share: float = 0.5, expert_noise: float = 0.25,
-                   progress: Callable[[int], None] | None = None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+                   progress: Callable[[int], None] | None = None,
+                   extra: bool = False) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """``frames`` egocentric frames of the kitchen's training task types and their labels, the same
     for the same arguments: (rgb uint8 (n, 84, 84, 3), labels). Labels: ``cell`` (index of the
     agent's free grid cell), ``heading`` (0..3), ``pitch`` (0..3, up to down), ``held`` (object id,
     0: none), ``visible`` (n, N) bool (ids with pixels in the frame, at any distance), ``rel``
     (n, N, 2) float32 (each object's forward and leftward offset from the camera, metres).
-    ``progress(k)`` is called with the frames collected since its last call."""
+    ``progress(k)`` is called with the frames collected since its last call. With ``extra``, two
+    labels more (for probes, not for the pretraining): ``pixels`` (n, N) int32, each object's pixels
+    in the frame, and ``reach`` (n, N) bool, the objects in view and within reach (those that
+    interactions can act on)."""
     from kitchen_mj.core import KitchenCore
     from kitchen_mj.expert import Expert
     from kitchen_mj.sim import PITCH_RANGE
@@ -112,6 +116,9 @@ def collect_frames(frames: int, seed: int, expert_share: float = 0.5, expert_noi
                   "pitch": np.zeros(frames, np.int64), "held": np.zeros(frames, np.int64),
                   "visible": np.zeros((frames, NUM_OBJECTS), np.bool_),
                   "rel": np.zeros((frames, NUM_OBJECTS, 2), np.float32)}
+        if extra:
+            labels["pixels"] = np.zeros((frames, NUM_OBJECTS), np.int32)
+            labels["reach"] = np.zeros((frames, NUM_OBJECTS), np.bool_)
         expert = Expert(core)
         n = 0
         while n < frames:
@@ -129,6 +136,10 @@ def collect_frames(frames: int, seed: int, expert_share: float = 0.5, expert_noi
                 labels["held"][n] = sim.held
                 labels["visible"][n, f.visible - 1] = True
                 labels["rel"][n] = _relative_positions(sim, oids)
+                if extra:
+                    labels["pixels"][n] = np.bincount(f.ids.ravel(), minlength=NUM_OBJECTS + 1)[1: NUM_OBJECTS + 1]
+                    reach = sim.visible_in_reach()
+                    labels["reach"][n, reach - 1] = True
                 n += 1
                 if progress is not None:
                     progress(1)
