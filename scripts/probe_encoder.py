@@ -49,17 +49,25 @@ from agent.perception import collect_frames, fold_feature_scale, load_encoder  #
 UNTRAINED = "untrained"
 
 
-def load(spec: str, like: dict | None) -> tuple[torch.nn.Module, str]:
-    """An encoder from a file, or ``untrained`` (the stack and size of ``like``, else small / 512)."""
-    if spec == UNTRAINED:
-        name, features = (like["encoder"], like["features"]) if like else ("small", 512)
-        torch.manual_seed(0)
-        return build_encoder(name, features).eval(), f"{name}, {features} features, initial weights"
-    data = load_encoder(spec)
-    enc = build_encoder(data["encoder"], data["features"])
-    enc.load_state_dict(data["state_dict"])
-    rec = data.get("record", {}).get("config", {})
-    return enc.eval(), f"{data['encoder']}, {data['features']} features, {rec.get('method', '?')}, digest {data['digest']}"
+def load_all(specs: list[str]) -> list[tuple[str, torch.nn.Module, str]]:
+    """(spec, encoder, what it is) for each of ``specs``: an encoder file, or ``untrained`` (the
+    conv stack and size of the first file given, else small / 512, with its seeded initial weights)."""
+    files = {s: load_encoder(s) for s in specs if s != UNTRAINED}
+    like = next(iter(files.values()), {"encoder": "small", "features": 512})
+    out = []
+    for s in specs:
+        if s == UNTRAINED:
+            torch.manual_seed(0)
+            enc = build_encoder(like["encoder"], like["features"])
+            what = f"{like['encoder']}, {like['features']} features, initial weights"
+        else:
+            data = files[s]
+            enc = build_encoder(data["encoder"], data["features"])
+            enc.load_state_dict(data["state_dict"])
+            method = data.get("record", {}).get("config", {}).get("method", "?")
+            what = f"{data['encoder']}, {data['features']} features, {method}, digest {data['digest']}"
+        out.append((s, enc.eval(), what))
+    return out
 
 
 @torch.no_grad()
@@ -126,11 +134,8 @@ def main(argv=None) -> int:
     from kitchen_mj.world import OBJECTS
 
     specs = [s.strip() for s in a.encoder_weights.split(",") if s.strip()]
-    encoders = []
     try:
-        first = next((load_encoder(s) for s in specs if s != UNTRAINED), None)
-        for s in specs:
-            encoders.append((s, *load(s, first)))
+        encoders = load_all(specs)
     except CheckpointError as e:
         p.error(str(e))
     t0 = time.time()
