@@ -129,6 +129,8 @@ class TrainConfig:
     """probability that a seen place/slice training episode is described by another seen task's training description of its kind (place or slice) with both objects renamed to this task's (kitchen_mj.envs.PickupNameSwap's task_p; 0: off, as before 2026-12-23). Training envs only, never evaluation; never into an unseen task type"""
     landmark_swap: float = 0.0
     """probability that a pickup training episode whose description (renamed or its own) names a landmark ("the toaster") has each landmark replaced by another object's name ("the butter knife between the apple and the lettuce"; kitchen_mj.language.swap_landmarks; 0: off). Training envs only, never evaluation"""
+    grounding_loss: float = 0.0
+    """weight of a supervised term in each update beside the TD loss: cross-entropy of the cross-modal attention's object logits against the object of each subgoal of the sampled instructions' tasks, which the training episodes know (DoubleDQN.grounding_loss; models ours and full; 0: off, the paper's reward-only setting). Training descriptions only, never a held-out one or an unseen task type"""
     reset_replay_each_stage: bool = False
     """empty the replay buffer when a new stage starts (default: keep the earlier stage's data)"""
 
@@ -166,7 +168,9 @@ MODE_PRESETS: dict[str, dict] = {
 # Settings added since older checkpoints were written, with the value that trains as those runs did
 # (a default that is on now would otherwise switch on halfway through a resumed run).
 ABSENT_FROM_OLDER_CHECKPOINTS = {"name_swap": 0.0, "task_swap": 0.0, "landmark_swap": 0.0, "mode": "end_to_end", "pickup_share": 0.0, "encoder_weights": "",
-                                 "background_update": False}
+                                 "background_update": False, "grounding_loss": 0.0}
+# The models with cross-modal attention, whose object logits --grounding-loss trains.
+GROUNDED_MODELS = ("ours", "full")
 # Settings of older checkpoints that this code no longer has (measured not to pay; ignored on resume).
 RETIRED = ("update_thread", "update_burst")
 
@@ -274,6 +278,12 @@ def check_config(cfg: TrainConfig) -> list[str]:
                         ("target_update_period", 1), ("log_every", 1)):
         if getattr(cfg, name) < least:
             raise SystemExit(f"--{name.replace('_', '-')} must be an integer >= {least}, got {getattr(cfg, name)}")
+    if not cfg.grounding_loss >= 0:
+        raise SystemExit(f"--grounding-loss must be a weight >= 0 (0: off), got {cfg.grounding_loss}")
+    if cfg.grounding_loss > 0 and cfg.model not in GROUNDED_MODELS:
+        raise SystemExit(f"--grounding-loss trains the cross-modal attention's object logits, which models "
+                         f"{', '.join(GROUNDED_MODELS)} have and model {cfg.model} has not; use --grounding-loss 0 "
+                         f"with it")
     if not cfg.replay_ratio >= 0:
         raise SystemExit(f"--replay-ratio must be >= 0 (updates per env step), got {cfg.replay_ratio}")
     if cfg.mode == "end_to_end" and cfg.encoder_weights:

@@ -194,6 +194,7 @@ class DoubleDQN:
         amp_bf16: bool = False,
         average_horizon: int = 0,
         encoder_state: Mapping[str, torch.Tensor] | None = None,
+        grounding_weight: float = 0.0,
     ):
         if not 0.0 < tau <= 1.0:
             raise ValueError(f"tau must be in (0, 1], got {tau}")
@@ -201,7 +202,11 @@ class DoubleDQN:
                 average_horizon == 0 or average_horizon >= self.AVERAGE_EVERY):
             raise ValueError(f"average_horizon must be 0 (no average) or an integer number of updates "
                              f">= {self.AVERAGE_EVERY}; got {average_horizon!r}")
+        if isinstance(grounding_weight, bool) or not isinstance(grounding_weight, (int, float)) \
+                or not grounding_weight >= 0.0:
+            raise ValueError(f"grounding_weight must be a number >= 0 (0: no grounding loss), got {grounding_weight!r}")
         self.cfg = cfg
+        self.grounding_weight = float(grounding_weight)
         self.device = torch.device(device)
         self.max_grad_norm = float(max_grad_norm)
         self.target_update_period = int(target_update_period)
@@ -212,6 +217,9 @@ class DoubleDQN:
             self.online.encoder.load_state_dict(encoder_state)
             for p in self.online.perception_parameters():
                 p.requires_grad_(False)
+        if self.grounding_weight > 0 and not getattr(self.online, "cross_modal", False):
+            raise ValueError(f"grounding_weight {grounding_weight} needs a model with cross-modal attention, whose "
+                             f"object logits it trains (ours, full); model {cfg.name!r} has none")
         self.target: nn.Module = self._copy_of_online()
         self.amp_bf16 = bool(amp_bf16) and not self.frozen  # a frozen encoder never runs in an update
         self._target_lowp: list[torch.Tensor] | None = None  # bf16 target encoder weights, per copy
@@ -303,8 +311,10 @@ class DoubleDQN:
         q_next = _forward(self.target, next_obs).q.gather(1, a_star[:, None]).squeeze(1)
         return ret + discount * q_next
 
-    def loss(self, batch: Mapping[str, Any]) -> tuple[torch.Tensor, torch.Tensor]:
-        """Huber TD loss of a batch and Q(s, a) of the taken actions.
+    def loss(self, batch: Mapping[str, Any], parts: dict | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Huber TD loss of a batch and Q(s, a) of the taken actions; with ``grounding_weight`` > 0,
+        plus that times the grounding loss (``grounding_loss``). ``parts``: a dict that receives the
+        two terms as floats (``td_loss``, ``grounding_loss``).
 
         Computed with as few passes as the maths allows (``scripts/bench_update.py`` times it):
 
@@ -337,7 +347,36 @@ class DoubleDQN:
                                      next_index).q
             y = batch["ret"] + batch["discount"] * q_next.gather(1, a_star[:, None]).squeeze(1)
         q = q_s.gather(1, batch["action"][:, None]).squeeze(1)
-        return F.smooth_l1_loss(q, y), q.detach()
+        loss = F.smooth_l1_loss(q, y)
+        if parts is not None:
+            parts["td_loss"] = float(loss.detach())
+        if self.grounding_weight > 0:
+            if "subgoal_objects" not in obs:
+                raise ValueError("a grounding loss needs each sample's subgoal objects (obs['subgoal_objects'], "
+                                 "from a ReplayBuffer with label_width > 0); this batch has none")
+            grounding = self.grounding_loss(tables, index, obs["subgoal_objects"])
+            loss = loss + self.grounding_weight * grounding
+            if parts is not None:
+                parts["grounding_loss"] = float(grounding.detach())
+        return loss, q.detach()
+
+    def grounding_loss(self, tables: dict, index: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+        """Cross-entropy of the cross-modal attention's object logits (``instruction_tables``'
+        ``obj_logits``, the query Q' t_sg against every object id's key) against the object of each
+        subgoal, for each distinct instruction of the batch once: row ``index[b]`` of the tables is
+        sample b's instruction, ``labels[b, s]`` the object id of its task's subgoal s (0: none).
+        What it teaches is which object each subgoal of an instruction names, from the training
+        episodes' own tasks (the simulator knows them): a supervised signal for the text pathway
+        beside the reward, on the instructions the replay holds (training descriptions only, never
+        a held-out one or an unseen task type). Zero when no sample has a label."""
+        n = self.cfg.num_objects
+        labels = labels.long()
+        rows = labels.new_zeros(tables["obj_logits"].shape[0], labels.shape[1]).index_copy_(0, index, labels)
+        logits = tables["obj_logits"][:, : labels.shape[1], 1: n + 1]  # (U, W, N): the objects' columns
+        have = rows > 0
+        if not bool(have.any()):
+            return logits.sum() * 0.0
+        return F.cross_entropy(logits[have], rows[have] - 1)
 
     def _features(self, obs: Mapping[str, Any], nxt: Mapping[str, Any]):
         """The image features of s (online, with gradients end to end), of s' for the online net and
@@ -385,14 +424,15 @@ class DoubleDQN:
 
     def update(self, batch: Mapping[str, Any]) -> dict[str, float]:
         """One gradient step on a batch (torch tensors, as from ``batch_to_torch``)."""
-        loss, q = self.loss(batch)
+        parts: dict = {}
+        loss, q = self.loss(batch, parts)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         grad_norm = self._clip_and_step()
         self.updates += 1
         self.sync_target()
         self.update_average()
-        return {"td_loss": float(loss.detach()), "q_mean": float(q.mean()), "grad_norm": float(grad_norm)}
+        return {**parts, "q_mean": float(q.mean()), "grad_norm": float(grad_norm)}
 
     @torch.no_grad()
     def _clip_and_step(self) -> torch.Tensor:

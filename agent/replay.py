@@ -17,6 +17,12 @@ ever starts from it, and an n-step return always stops at the first done flag, s
 crosses an episode boundary. ``cut(next_obs)`` ends all streams at once (a curriculum stage
 switch, a checkpoint that will be resumed with freshly reset envs): the last transition of each
 stream becomes truncated and ``next_obs`` is stored as its bootstrap observation.
+
+Subgoal labels (``label_width`` > 0). Each distinct token row can carry the object ids of its task's
+subgoals in order (``obs["subgoal_objects"]``, 0 past the last; what ``DoubleDQN``'s grounding loss
+learns from): an instruction belongs to one task, so the label is kept per row of the token table,
+not per slot, and a sample's ``obs`` carries the labels of its instruction. A row written without
+labels (a ``cut``, a replay file from before them) has zeros until a step with them writes it again.
 ``drop_last(envs)`` takes back a step whose next observation may not be learned from (an
 episode that ended on a physics error): its predecessor becomes the episode's truncated end.
 
@@ -58,6 +64,7 @@ class ReplayBuffer:
         obs_key, obs_shape, obs_dtype: what each slot stores of the observation: ``"rgb"`` frames
             (the default; ``obs_shape`` defaults to ``rgb_shape``), or e.g. ``"features"`` of a
             frozen image encoder, (512,) float16: 1 KB a transition instead of 21 KB.
+        label_width: subgoal labels kept per instruction (module docstring; 0: none).
     """
 
     def __init__(
@@ -73,6 +80,7 @@ class ReplayBuffer:
         obs_key: str = "rgb",
         obs_shape: tuple[int, ...] | None = None,
         obs_dtype=np.uint8,
+        label_width: int = 0,
     ):
         if n_step < 1:
             raise ValueError(f"n_step must be >= 1, got {n_step}")
@@ -86,7 +94,10 @@ class ReplayBuffer:
         self.n_step = int(n_step)
         self.gamma = float(gamma)
         self.rgb_shape = tuple(rgb_shape)
-        if obs_key in ("objects", "tokens", "subgoals_done", "action_mask") or not obs_key.isidentifier():
+        if isinstance(label_width, bool) or not isinstance(label_width, (int, np.integer)) or label_width < 0:
+            raise ValueError(f"label_width must be an integer >= 0 (subgoal labels per instruction), got {label_width!r}")
+        self.label_width = int(label_width)
+        if obs_key in ("objects", "tokens", "subgoals_done", "action_mask", "subgoal_objects") or not obs_key.isidentifier():
             raise ValueError(f"obs_key {obs_key!r} would clash with another field; use 'rgb' or 'features'")
         self.obs_key = obs_key
         self.obs_shape = tuple(self.rgb_shape if obs_shape is None else obs_shape)
@@ -110,13 +121,14 @@ class ReplayBuffer:
         self.count = np.zeros(self.num_envs, np.int64)  # stored slots in each ring
         self.prev_done = np.zeros(self.num_envs, np.bool_)
         self.token_table = np.zeros((0, self.max_tokens), np.int64)
+        self.token_labels = np.zeros((0, self.label_width), np.int16)
         self._token_ids: dict[bytes, int] = {}
 
     # ------------------------------------------------------------------ writing
     def __len__(self) -> int:
         return int(self.count.sum())
 
-    def _token_rows(self, tokens: np.ndarray) -> np.ndarray:
+    def _token_rows(self, tokens: np.ndarray, labels: np.ndarray | None = None) -> np.ndarray:
         tokens = np.asarray(tokens, np.int64).reshape(-1, self.max_tokens)
         out = np.empty(len(tokens), np.int32)
         new = []
@@ -130,10 +142,17 @@ class ReplayBuffer:
             out[i] = idx
         if new:
             self.token_table = np.concatenate([self.token_table, np.stack(new)])
+            self.token_labels = np.concatenate([self.token_labels, np.zeros((len(new), self.label_width), np.int16)])
+        if labels is not None and self.label_width:
+            labels = np.asarray(labels).reshape(len(tokens), -1)
+            if labels.shape[1] != self.label_width:
+                raise ValueError(f"subgoal_objects has {labels.shape[1]} labels per instruction, this buffer keeps "
+                                 f"{self.label_width}")
+            self.token_labels[out] = labels
         return out
 
     def _write(self, envs, image, tokens, objects, subgoals, action, reward, terminated, truncated, valid,
-               mask=None):
+               mask=None, labels=None):
         slots = envs * self.segment + self.pos[envs]
         if self.num_actions:
             if mask is None:
@@ -141,7 +160,7 @@ class ReplayBuffer:
             self.mask[slots] = np.packbits(np.asarray(mask, np.bool_).reshape(len(slots), -1), axis=1)
         getattr(self, self.obs_key)[slots] = image
         self.objects[slots] = objects
-        self.token_index[slots] = self._token_rows(tokens)
+        self.token_index[slots] = self._token_rows(tokens, labels)
         self.subgoals[slots] = subgoals
         self.action[slots] = action
         self.reward[slots] = reward
@@ -163,6 +182,7 @@ class ReplayBuffer:
         self._write(
             envs, obs[self.obs_key], obs["tokens"], obs["objects"], obs["subgoals_done"],
             action, reward, terminated, truncated, ~self.prev_done[envs], obs.get("action_mask"),
+            obs.get("subgoal_objects"),
         )
         self.prev_done[envs] = terminated | truncated
 
@@ -248,6 +268,8 @@ class ReplayBuffer:
         }
         if self.num_actions:
             out["action_mask"] = np.unpackbits(self.mask[slots], axis=1, count=self.num_actions).astype(np.bool_)
+        if self.label_width:
+            out["subgoal_objects"] = self.token_labels[self.token_index[slots]].astype(np.int64)
         return out
 
     def sample(self, batch_size: int, rng: np.random.Generator) -> dict[str, Any]:
@@ -305,7 +327,7 @@ class ReplayBuffer:
             "segment": np.asarray(self.segment), "num_envs": np.asarray(self.num_envs),
             "max_objects": np.asarray(self.max_objects), "max_tokens": np.asarray(self.max_tokens),
             "pos": self.pos, "count": self.count, "prev_done": self.prev_done,
-            "token_table": self.token_table,
+            "token_table": self.token_table, "token_labels": self.token_labels,
         }
         for e in range(self.num_envs):
             lo = e * self.segment
@@ -330,6 +352,11 @@ class ReplayBuffer:
         self.prev_done[:] = data["prev_done"]
         self.token_table = np.array(data["token_table"], np.int64).reshape(-1, self.max_tokens)
         self._token_ids = {row.tobytes(): i for i, row in enumerate(self.token_table)}
+        self.token_labels = np.zeros((len(self.token_table), self.label_width), np.int16)
+        saved = np.asarray(data["token_labels"], np.int16) if "token_labels" in data else None
+        if saved is not None and saved.ndim == 2 and len(saved) == len(self.token_table):
+            width = min(saved.shape[1], self.label_width)  # (files from before the labels: zeros until rewritten)
+            self.token_labels[:, :width] = saved[:, :width]
         for e in range(self.num_envs):
             lo = e * self.segment
             for name in self._SLOT_ARRAYS:

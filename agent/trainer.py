@@ -52,6 +52,7 @@ from agent.obs import ObsEncoder, to_tensors, word_dropout
 # seconds after a Ctrl-C within which another SIGINT is taken for a copy of it, not a second Ctrl-C
 SIGINT_COPY_S = 1.0
 FEATURE_DTYPE = np.float16  # what a replay of frozen features stores
+SUBGOAL_LABELS = 2  # subgoals of the kitchen's longest task types (place, slice): labels per instruction
 
 
 def stage_budget(cfg: TrainConfig, stage: str) -> int:
@@ -173,7 +174,8 @@ class Trainer:
         self.learner = DoubleDQN(self.model_cfg, lr=cfg.learning_rate, adam_eps=cfg.adam_eps,
                                  max_grad_norm=cfg.max_grad_norm, target_update_period=cfg.target_update_period,
                                  tau=cfg.tau, device=self.device, amp_bf16=resolve_amp_bf16(cfg.amp_bf16, self.device),
-                                 average_horizon=cfg.average_horizon, encoder_state=encoder_state)
+                                 average_horizon=cfg.average_horizon, encoder_state=encoder_state,
+                                 grounding_weight=cfg.grounding_loss)
         warning = amp_bf16_warning(cfg.amp_bf16, self.device) if cfg.mode == "end_to_end" else None
         if warning:
             print(f"warning: {warning}", file=sys.stderr)
@@ -235,6 +237,7 @@ class Trainer:
         objects, subgoals, the env's action mask, and the frames, or with a frozen encoder their
         features (computed here, once per frame)."""
         obs_b = with_mask(self.encoder(obs), info, self.cfg.env_mask)
+        obs_b["subgoal_objects"] = subgoal_labels(info["task"])  # for the grounding loss; the nets never read it
         if self.learner.frozen:
             with self.prof.section("features"):
                 rgb = torch.from_numpy(obs_b.pop("rgb")).to(self.device)
@@ -496,6 +499,8 @@ class Trainer:
                             logger.scalar("losses/td_loss", last_losses["td_loss"], step)
                             logger.scalar("losses/q_mean", last_losses["q_mean"], step)
                             logger.scalar("losses/grad_norm", last_losses["grad_norm"], step)
+                            if "grounding_loss" in last_losses:
+                                logger.scalar("losses/grounding_loss", last_losses["grounding_loss"], step)
                         rr = self.recent_returns
                         bar.set_postfix_str(
                             f"{stage} sps={sps:.0f} ups={ups:.1f} eps={epsilon:.2f} "
@@ -679,7 +684,29 @@ def ReplayBufferFor(cfg: TrainConfig, kitchen_mj, language, store: dict):
 
     return ReplayBuffer(cfg.buffer_size, cfg.num_envs, max_objects=kitchen_mj.MAX_VISIBLE,
                         max_tokens=language.MAX_TOKENS, n_step=cfg.n_step, gamma=cfg.gamma,
-                        num_actions=kitchen_mj.NUM_ACTIONS if cfg.env_mask else 0, **store)
+                        num_actions=kitchen_mj.NUM_ACTIONS if cfg.env_mask else 0, label_width=SUBGOAL_LABELS,
+                        **store)
+
+
+def _subgoal_row(task: str) -> np.ndarray:
+    from kitchen_mj import tasks, world
+
+    ids = [world.OBJECT_IDS[obj] for _, obj in tasks.get_task(task).subgoals]
+    return np.asarray(ids + [0] * (SUBGOAL_LABELS - len(ids)), np.int16)
+
+
+_SUBGOAL_ROWS: dict[str, np.ndarray] = {}
+
+
+def subgoal_labels(task_names) -> np.ndarray:
+    """(B, SUBGOAL_LABELS) int16: the object id of each subgoal of each named task, in order, 0 past
+    its last (pickup apple: [apple, 0]; slice bread with knife: [knife, bread]), what the replay keeps
+    per instruction for the grounding loss."""
+    names = [str(t) for t in np.asarray(task_names, dtype=object).reshape(-1)]
+    for name in names:
+        if name not in _SUBGOAL_ROWS:
+            _SUBGOAL_ROWS[name] = _subgoal_row(name)
+    return np.stack([_SUBGOAL_ROWS[n] for n in names])
 
 
 def summary_line(summary: dict) -> str:

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 from agent.dqn import DoubleDQN, linear_schedule
 from agent.models import MODEL_NAMES, ModelConfig, ModelOutput, interaction_mask
@@ -393,3 +394,59 @@ def test_acting_reads_the_actor_copy_until_it_is_refreshed():
     np.testing.assert_array_equal(learner.act(obs, 0.0, rng), learner.greedy(obs).numpy())
     for a, b in zip(learner.actor.parameters(), learner.online.parameters()):
         assert torch.equal(a, b) and a.data_ptr() != b.data_ptr()
+
+
+def _labelled(batch: dict, seed: int = 0) -> dict:
+    """``batch`` with subgoal labels: the same object ids for every sample of an instruction."""
+    gen = torch.Generator().manual_seed(seed)
+    tokens = batch["obs"]["tokens"]
+    rows, index = torch.unique(tokens, dim=0, return_inverse=True)
+    per_row = torch.randint(1, N + 1, (len(rows), 2), generator=gen)
+    per_row[::2, 1] = 0  # half of them one subgoal only (a pickup)
+    obs = {**batch["obs"], "subgoal_objects": per_row[index]}
+    return {**batch, "obs": obs}
+
+
+def test_grounding_loss_is_the_cross_entropy_of_each_instructions_object_logits():
+    batch = _labelled(_batch(32, seed=3))
+    plain, grounded = _learner(), _learner(grounding_weight=0.5)
+    parts: dict = {}
+    loss, _ = grounded.loss(batch, parts)
+    td, _ = plain.loss(batch)  # the same weights (seeded): the TD term is the plain loss
+    assert parts["td_loss"] == pytest.approx(float(td.detach()), rel=1e-6)
+    # by hand, one instruction at a time, from a plain forward pass of its text subgoals
+    net, want, count = grounded.online, 0.0, 0
+    tokens, labels = batch["obs"]["tokens"], batch["obs"]["subgoal_objects"]
+    rows, first = np.unique(tokens.numpy(), axis=0, return_index=True)
+    for i in first:
+        text = net.text(tokens[i: i + 1])
+        for s in range(2):
+            if labels[i, s] == 0:
+                continue
+            t_sg, _ = net.subgoal_attention(net.subgoal_embedding(torch.tensor([s])), text.states, text.valid)
+            ca = net.cross_attention
+            logits = ca.q(t_sg) @ ca.k(net.object_embedding.weight[1:]).t()
+            want += float(F.cross_entropy(logits, labels[i: i + 1, s] - 1))
+            count += 1
+    assert parts["grounding_loss"] == pytest.approx(want / count, rel=1e-5)
+    assert float(loss) == pytest.approx(parts["td_loss"] + 0.5 * parts["grounding_loss"], rel=1e-5)
+
+
+def test_grounding_loss_teaches_the_object_logits_and_needs_labels_and_a_cross_modal_model():
+    batch = _labelled(_batch(32, seed=4))
+    learner = _learner(grounding_weight=1.0, lr=1e-3, target_update_period=10_000)
+    first = learner.update(batch)["grounding_loss"]
+    for _ in range(60):
+        last = learner.update(batch)["grounding_loss"]
+    assert last < 0.5 * first
+    # samples without labels (zeros) add nothing
+    unlabelled = {**batch, "obs": {**batch["obs"], "subgoal_objects": torch.zeros(32, 2, dtype=torch.long)}}
+    parts: dict = {}
+    learner.loss(unlabelled, parts)
+    assert parts["grounding_loss"] == 0.0
+    with pytest.raises(ValueError, match="subgoal objects"):
+        learner.loss(_batch(32, seed=4))
+    with pytest.raises(ValueError, match="needs a model with cross-modal attention.*'rnn'"):
+        _learner(name="rnn", grounding_weight=1.0)
+    with pytest.raises(ValueError, match="grounding_weight must be a number >= 0"):
+        _learner(grounding_weight=-1.0)

@@ -355,3 +355,39 @@ def test_a_replay_of_features_returns_each_transitions_own_features_and_never_mi
                        obs_shape=(512,), obs_dtype=np.float16)
     assert big.bytes_per_slot() == 1024 + 58 + 4 + 1 + 4 + 4 + 27 + 3
     assert big.nbytes() < 1.2e9
+
+
+def test_subgoal_labels_are_kept_per_instruction_and_come_back_with_each_sample():
+    """Each instruction's subgoal labels (the grounding loss's targets) come back with every sample
+    of it, survive a save and load, and a row written without labels (a cut) keeps its own."""
+    rng = np.random.default_rng(3)
+    buf = ReplayBuffer(64, 2, max_objects=K, max_tokens=L, n_step=2, gamma=GAMMA, label_width=2)
+    labels_of = {1: [5, 0], 2: [7, 9]}  # by the instruction's first token (1 + env in _obs)
+    for t in range(30):
+        ids, env = np.array([2 * t, 2 * t + 1]), np.array([0, 1])
+        obs = _obs(ids, env, np.full(2, t), np.zeros(2, np.int64))
+        obs["subgoal_objects"] = np.array([labels_of[int(tok)] for tok in obs["tokens"][:, 0]])
+        buf.add(obs, np.zeros(2, np.int64), np.zeros(2), np.zeros(2, bool), np.zeros(2, bool))
+    b = buf.sample(40, rng)
+    want = np.array([labels_of[int(tok)] for tok in b["obs"]["tokens"][:, 0]])
+    np.testing.assert_array_equal(b["obs"]["subgoal_objects"], want)
+    assert set(b["obs"]["tokens"][:, 0].tolist()) == {1, 2}  # both instructions were sampled
+    # a cut writes rows without labels: the labels already kept stay
+    buf.cut(_obs(np.array([98, 99]), np.array([0, 1]), np.full(2, 30), np.zeros(2, np.int64)))
+    other = ReplayBuffer(64, 2, max_objects=K, max_tokens=L, n_step=2, gamma=GAMMA, label_width=2)
+    other.load_state_arrays({k: np.array(v) for k, v in buf.state_arrays().items()})
+    np.testing.assert_array_equal(other.token_labels, buf.token_labels)
+    np.testing.assert_array_equal(other.token_labels, [[5, 0], [7, 9]])
+    # a file from before the labels loads with none (zeros until the rows are written again)
+    state = {k: np.array(v) for k, v in buf.state_arrays().items() if k != "token_labels"}
+    other.load_state_arrays(state)
+    np.testing.assert_array_equal(other.token_labels, np.zeros((2, 2)))
+    # a buffer without labels returns none; a wrong width is refused
+    plain = ReplayBuffer(64, 2, max_objects=K, max_tokens=L)
+    plain.add(obs, np.zeros(2, np.int64), np.zeros(2), np.zeros(2, bool), np.zeros(2, bool))
+    assert "subgoal_objects" not in plain._gather(np.array([0]))
+    obs["subgoal_objects"] = np.zeros((2, 3), np.int64)
+    with pytest.raises(ValueError, match="3 labels per instruction, this buffer keeps 2"):
+        buf.add(obs, np.zeros(2, np.int64), np.zeros(2), np.zeros(2, bool), np.zeros(2, bool))
+    with pytest.raises(ValueError, match="label_width"):
+        ReplayBuffer(64, 2, max_objects=K, max_tokens=L, label_width=-1)

@@ -140,3 +140,46 @@ def test_background_updates_give_the_same_run_whatever_the_speed_of_their_thread
         assert torch.equal(x, y)
     saved = torch.load(tmp_path / "fast" / "checkpoint.pt", weights_only=True)
     assert saved["learner"]["updates"] == a["updates"] and saved["config"]["background_update"] is True
+
+
+def test_a_run_with_the_grounding_loss_labels_each_instruction_with_its_tasks_subgoal_objects(tmp_path):
+    """--grounding-loss: the replay keeps, per instruction, the object ids of its episode's subgoals
+    (both objects of a place or slice, in order), the updates log the supervised term, and a
+    resumed run keeps the setting."""
+    import csv
+    import re
+
+    from kitchen_mj import language, world
+
+    cfg = preset("frozen", run_name="grounded", runs_dir=str(tmp_path), curriculum="pickup,place_slice",
+                 pickup_steps=150, place_slice_steps=250, encoder="small", grounding_loss=1.0,
+                 **{**TINY, "max_steps": 10})
+    trainer = Trainer(cfg, log=_quiet)
+    summary = trainer.train()
+    trainer.close()
+    assert summary["finished"] and summary["updates"] > 10
+    rb, names = trainer.rb, {v: k for k, v in world.OBJECT_IDS.items()}
+    assert rb.token_labels.shape == (len(rb.token_table), 2)
+    kinds = set()
+    for row, labels in zip(rb.token_table, rb.token_labels):
+        text = " ".join(language.default_vocabulary().words[i] for i in row if i)
+        assert labels[0] > 0, text  # every training instruction has its first subgoal's object
+        for obj in (names[int(i)] for i in labels if i):  # each labelled object is named in the instruction
+            assert re.search(rf"\b(?:{language.TASK_OBJECT_NAMES[obj][0]})\b", text, re.IGNORECASE), (obj, text)
+        kinds.add(int(labels[1] > 0))
+    assert kinds == {0, 1}  # pickups (one subgoal) and place/slice tasks (two)
+    with open(tmp_path / "grounded" / "metrics.csv") as f:
+        values = [float(r["value"]) for r in csv.DictReader(f) if r["tag"] == "losses/grounding_loss"]
+    assert values and all(np.isfinite(values)) and max(values) > 0
+    again = Trainer(dataclasses.replace(TrainConfig(), run_name="grounded", runs_dir=str(tmp_path), resume=True),
+                    given={"run_name", "runs_dir", "resume"}, log=_quiet)
+    assert again.cfg.grounding_loss == 1.0 and again.learner.grounding_weight == 1.0
+    again.close()
+
+
+def test_the_grounding_loss_is_refused_for_a_model_without_cross_modal_attention(tmp_path):
+    cfg = preset("frozen", run_name="bad", runs_dir=str(tmp_path), model="rnn", grounding_loss=1.0, **TINY)
+    with pytest.raises(SystemExit, match="--grounding-loss trains the cross-modal attention.*model rnn has not"):
+        Trainer(cfg, log=_quiet)
+    with pytest.raises(SystemExit, match="--grounding-loss must be a weight >= 0"):
+        Trainer(dataclasses.replace(cfg, model="ours", grounding_loss=-0.5), log=_quiet)
