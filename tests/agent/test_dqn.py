@@ -426,10 +426,10 @@ def test_grounding_loss_is_the_cross_entropy_of_each_instructions_object_logits(
             t_sg, _ = net.subgoal_attention(net.subgoal_embedding(torch.tensor([s])), text.states, text.valid)
             ca = net.cross_attention
             logits = ca.q(t_sg) @ ca.k(net.object_embedding.weight[1:]).t()
-            want += float(F.cross_entropy(logits, labels[i: i + 1, s] - 1))
+            want += float(F.cross_entropy(logits, labels[i: i + 1, s] - 1).detach())
             count += 1
     assert parts["grounding_loss"] == pytest.approx(want / count, rel=1e-5)
-    assert float(loss) == pytest.approx(parts["td_loss"] + 0.5 * parts["grounding_loss"], rel=1e-5)
+    assert float(loss.detach()) == pytest.approx(parts["td_loss"] + 0.5 * parts["grounding_loss"], rel=1e-5)
 
 
 def test_grounding_loss_teaches_the_object_logits_and_needs_labels_and_a_cross_modal_model():
