@@ -12,12 +12,15 @@ the default without the CNN's shortcuts: the first convolution folded along the 
     python scripts/bench_update.py --profile 20          # where the end-to-end update spends its time
     python scripts/bench_update.py --rows frozen --threads 1 --batch-sizes 64,128,256,512   # the frozen mode's update
     python scripts/bench_update.py --rows frozen --profile 20 --batch-size 256
+    python scripts/bench_update.py --rows frozen --threads 1 --batch-sizes 256 --grounding-loss 1   # with and without the term
 
 ``--rows frozen`` times the default training mode's update instead: a learner with a frozen
 encoder (``DoubleDQN(encoder_state=...)``) on batches of stored float16 features, no CNN, at each
 of ``--batch-sizes``, printing milliseconds per update and sampled transitions per second; the
 batches' instructions are drawn from a pool of ``--instructions`` distinct ones (a replay holds a
 few hundred: each training description, and the renamed pickup ones), as the replay gives them.
+``--grounding-loss W`` adds, beside each batch size's row, the same update with train.py's
+``--grounding-loss W`` (each pool instruction labelled with two random object ids), interleaved.
 
 ``--profile N`` runs N updates of train.py's default row (bigru, compiled recurrence, bf16 CNN
 where the CPU has AMX, averaged weights) under ``torch.profiler`` instead, and prints the
@@ -121,6 +124,8 @@ def main() -> None:
                         "on and off, or the frozen mode's update at each --batch-sizes")
     p.add_argument("--batch-sizes", default="64,128,256,512", help="with --rows frozen: comma-separated batch sizes")
     p.add_argument("--instructions", type=int, default=300, help="with --rows frozen: distinct instructions in the pool")
+    p.add_argument("--grounding-loss", type=float, default=0.0,
+                   help="with --rows frozen: also time each batch size with this grounding-loss weight (0: not)")
     p.add_argument("--profile", type=int, default=0, metavar="N",
                    help="profile N updates of train.py's default row by operator instead (0: time the rows)")
     p.add_argument("--top", type=int, default=25, help="operators listed by --profile")
@@ -130,6 +135,8 @@ def main() -> None:
     for flag in ("threads", "rounds", "updates", "batch_size"):
         if getattr(opts, flag) < 1:
             p.error(f"--{flag.replace('_', '-')} takes a whole number >= 1; got {getattr(opts, flag)}")
+    if not opts.grounding_loss >= 0:
+        p.error(f"--grounding-loss takes a weight >= 0 (0: no rows with the term); got {opts.grounding_loss}")
     if not 1 <= opts.tokens <= language.MAX_TOKENS:
         p.error(f"--tokens takes a number of tokens from 1 to {language.MAX_TOKENS}; got {opts.tokens}")
     torch.set_num_threads(opts.threads)
@@ -186,7 +193,7 @@ def main() -> None:
               + " ".join(f"{t:.1f}" for t in times[c]))
 
 
-def frozen_learner(opts) -> DoubleDQN:
+def frozen_learner(opts, grounding: float = 0.0) -> DoubleDQN:
     """The default mode's learner: a frozen small encoder (random weights: the update never runs
     it), the bigru text encoder, the averaged weights (train.py's defaults)."""
     from agent.config import TrainConfig
@@ -196,7 +203,8 @@ def frozen_learner(opts) -> DoubleDQN:
     d = TrainConfig()
     cfg = ModelConfig(opts.model, num_objects=29, vocab_size=opts.vocab, encoder="small", text_encoder=d.text_encoder)
     return DoubleDQN(cfg, lr=d.learning_rate, target_update_period=d.target_update_period,
-                     average_horizon=d.average_horizon, encoder_state=build_encoder("small", cfg.cnn_features).state_dict())
+                     average_horizon=d.average_horizon, encoder_state=build_encoder("small", cfg.cnn_features).state_dict(),
+                     grounding_weight=grounding)
 
 
 def feature_batch(rng, learner: DoubleDQN, pool: np.ndarray, batch: int) -> dict:
@@ -236,30 +244,37 @@ def frozen_rows(opts, rng, sizes: list[int]) -> None:
             b["next_obs"]["tokens"] = b["obs"]["tokens"]
         profile_updates(learner, batches, opts, f"frozen encoder (features), model={opts.model} batch={opts.batch_size}")
         return
-    learners = {b: frozen_learner(opts) for b in sizes}
-    times: dict[int, list[float]] = {b: [] for b in sizes}
+    weights = [0.0] + ([opts.grounding_loss] if opts.grounding_loss > 0 else [])
+    labels = rng.integers(1, 30, (len(pool), 2))  # two object ids per pool instruction
+    rows = [(b, w) for b in sizes for w in weights]
+    learners = {r: frozen_learner(opts, r[1]) for r in rows}
+    times: dict = {r: [] for r in rows}
     made = {}
-    for b, learner in learners.items():
-        made[b] = []
+    for r, learner in learners.items():
+        made[r] = []
         for _ in range(5 + opts.updates):
-            batch = feature_batch(rng, learner, pool, b)
+            batch = feature_batch(rng, learner, pool, r[0])
             batch["next_obs"]["tokens"] = batch["obs"]["tokens"]
-            made[b].append(batch)
-        for batch in made[b][:5]:  # warm-up
+            row_of = {x.tobytes(): i for i, x in enumerate(pool)}
+            batch["obs"]["subgoal_objects"] = torch.from_numpy(
+                labels[[row_of[x.tobytes()] for x in batch["obs"]["tokens"].numpy()]])
+            made[r].append(batch)
+        for batch in made[r][:5]:  # warm-up
             learner.update(batch)
-    for _, b in itertools.product(range(opts.rounds), sizes):
+    for _, r in itertools.product(range(opts.rounds), rows):
         t0 = time.perf_counter()
-        for batch in made[b][5:]:
-            learners[b].update(batch)
-        times[b].append((time.perf_counter() - t0) / opts.updates * 1e3)
+        for batch in made[r][5:]:
+            learners[r].update(batch)
+        times[r].append((time.perf_counter() - t0) / opts.updates * 1e3)
     print(f"bench_update --rows frozen: model={opts.model} threads={opts.threads} instructions in the pool="
           f"{opts.instructions} tokens<={opts.tokens} rounds={opts.rounds}x{opts.updates} updates (median of rounds)")
     print(f"  {machine.describe()}")
-    print(f"  {'batch':>6s} {'distinct instr.':>15s} {'ms/update':>10s} {'samples/s':>10s}  rounds (ms)")
-    for b in sizes:
-        ms = statistics.median(times[b])
-        distinct = statistics.mean(len(np.unique(x["obs"]["tokens"].numpy(), axis=0)) for x in made[b][5:])
-        print(f"  {b:6d} {distinct:15.0f} {ms:10.1f} {b / ms * 1e3:10.0f}  " + " ".join(f"{t:.1f}" for t in times[b]))
+    print(f"  {'batch':>6s} {'grounding':>9s} {'distinct instr.':>15s} {'ms/update':>10s} {'samples/s':>10s}  rounds (ms)")
+    for r in rows:
+        ms = statistics.median(times[r])
+        distinct = statistics.mean(len(np.unique(x["obs"]["tokens"].numpy(), axis=0)) for x in made[r][5:])
+        print(f"  {r[0]:6d} {r[1]:9g} {distinct:15.0f} {ms:10.1f} {r[0] / ms * 1e3:10.0f}  "
+              + " ".join(f"{t:.1f}" for t in times[r]))
 
 
 def profile_updates(learner: DoubleDQN, batches: list, opts, what: str) -> None:

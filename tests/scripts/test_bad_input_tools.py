@@ -149,6 +149,12 @@ def test_bench_update_refuses_counts_below_one(flag):
     assert res.stdout == ""
 
 
+def test_bench_update_refuses_a_negative_grounding_weight():
+    res = script("bench_update.py", "--rows", "frozen", "--grounding-loss", "-1", timeout=120)
+    refused(res, "--grounding-loss takes a weight >= 0", "got -1.0", code=2)
+    assert res.stdout == ""
+
+
 # --- bench_learning.py ---------------------------------------------------------------------------
 
 @pytest.mark.parametrize("args, words", [
