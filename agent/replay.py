@@ -17,14 +17,14 @@ ever starts from it, and an n-step return always stops at the first done flag, s
 crosses an episode boundary. ``cut(next_obs)`` ends all streams at once (a curriculum stage
 switch, a checkpoint that will be resumed with freshly reset envs): the last transition of each
 stream becomes truncated and ``next_obs`` is stored as its bootstrap observation.
+``drop_last(envs)`` takes back a step whose next observation may not be learned from (an
+episode that ended on a physics error): its predecessor becomes the episode's truncated end.
 
 Subgoal labels (``label_width`` > 0). Each distinct token row can carry the object ids of its task's
 subgoals in order (``obs["subgoal_objects"]``, 0 past the last; what ``DoubleDQN``'s grounding loss
 learns from): an instruction belongs to one task, so the label is kept per row of the token table,
 not per slot, and a sample's ``obs`` carries the labels of its instruction. A row written without
 labels (a ``cut``, a replay file from before them) has zeros until a step with them writes it again.
-``drop_last(envs)`` takes back a step whose next observation may not be learned from (an
-episode that ended on a physics error): its predecessor becomes the episode's truncated end.
 
 n-step returns are computed at sample time: G = sum_{k<m} gamma^k r_{t+k}, where m = n, or
 fewer when an episode ends first; discount = gamma^m, or 0 if the episode terminated (a

@@ -24,6 +24,7 @@ and trains the CNN in every update.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 import random
 import shutil
@@ -52,7 +53,6 @@ from agent.obs import ObsEncoder, to_tensors, word_dropout
 # seconds after a Ctrl-C within which another SIGINT is taken for a copy of it, not a second Ctrl-C
 SIGINT_COPY_S = 1.0
 FEATURE_DTYPE = np.float16  # what a replay of frozen features stores
-SUBGOAL_LABELS = 2  # subgoals of the kitchen's longest task types (place, slice): labels per instruction
 
 
 def stage_budget(cfg: TrainConfig, stage: str) -> int:
@@ -684,29 +684,26 @@ def ReplayBufferFor(cfg: TrainConfig, kitchen_mj, language, store: dict):
 
     return ReplayBuffer(cfg.buffer_size, cfg.num_envs, max_objects=kitchen_mj.MAX_VISIBLE,
                         max_tokens=language.MAX_TOKENS, n_step=cfg.n_step, gamma=cfg.gamma,
-                        num_actions=kitchen_mj.NUM_ACTIONS if cfg.env_mask else 0, label_width=SUBGOAL_LABELS,
-                        **store)
+                        num_actions=kitchen_mj.NUM_ACTIONS if cfg.env_mask else 0,
+                        label_width=len(next(iter(_subgoal_rows().values()))), **store)
 
 
-def _subgoal_row(task: str) -> np.ndarray:
+@functools.cache
+def _subgoal_rows() -> dict[str, np.ndarray]:
+    """Each task type's subgoal object ids, in order, 0-padded to the longest task's count."""
     from kitchen_mj import tasks, world
 
-    ids = [world.OBJECT_IDS[obj] for _, obj in tasks.get_task(task).subgoals]
-    return np.asarray(ids + [0] * (SUBGOAL_LABELS - len(ids)), np.int16)
-
-
-_SUBGOAL_ROWS: dict[str, np.ndarray] = {}
+    width = max(t.num_subgoals for t in tasks.TASKS)
+    return {t.name: np.asarray([world.OBJECT_IDS[obj] for _, obj in t.subgoals] + [0] * (width - t.num_subgoals),
+                               np.int16) for t in tasks.TASKS}
 
 
 def subgoal_labels(task_names) -> np.ndarray:
-    """(B, SUBGOAL_LABELS) int16: the object id of each subgoal of each named task, in order, 0 past
-    its last (pickup apple: [apple, 0]; slice bread with knife: [knife, bread]), what the replay keeps
-    per instruction for the grounding loss."""
-    names = [str(t) for t in np.asarray(task_names, dtype=object).reshape(-1)]
-    for name in names:
-        if name not in _SUBGOAL_ROWS:
-            _SUBGOAL_ROWS[name] = _subgoal_row(name)
-    return np.stack([_SUBGOAL_ROWS[n] for n in names])
+    """(B, W) int16: the object id of each subgoal of each named task, in order, 0 past its last
+    (pickup apple: [apple, 0]; slice bread with knife: [knife, bread]; W: the most subgoals of a task
+    type), what the replay keeps per instruction for the grounding loss."""
+    rows = _subgoal_rows()
+    return np.stack([rows[str(t)] for t in np.asarray(task_names, dtype=object).reshape(-1)])
 
 
 def summary_line(summary: dict) -> str:

@@ -250,12 +250,12 @@ def frozen_rows(opts, rng, sizes: list[int]) -> None:
     learners = {r: frozen_learner(opts, r[1]) for r in rows}
     times: dict = {r: [] for r in rows}
     made = {}
+    row_of = {x.tobytes(): i for i, x in enumerate(pool)}
     for r, learner in learners.items():
         made[r] = []
         for _ in range(5 + opts.updates):
             batch = feature_batch(rng, learner, pool, r[0])
             batch["next_obs"]["tokens"] = batch["obs"]["tokens"]
-            row_of = {x.tobytes(): i for i, x in enumerate(pool)}
             batch["obs"]["subgoal_objects"] = torch.from_numpy(
                 labels[[row_of[x.tobytes()] for x in batch["obs"]["tokens"].numpy()]])
             made[r].append(batch)
