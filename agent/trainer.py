@@ -685,15 +685,23 @@ def ReplayBufferFor(cfg: TrainConfig, kitchen_mj, language, store: dict):
     return ReplayBuffer(cfg.buffer_size, cfg.num_envs, max_objects=kitchen_mj.MAX_VISIBLE,
                         max_tokens=language.MAX_TOKENS, n_step=cfg.n_step, gamma=cfg.gamma,
                         num_actions=kitchen_mj.NUM_ACTIONS if cfg.env_mask else 0,
-                        label_width=len(next(iter(_subgoal_rows().values()))), **store)
+                        label_width=subgoal_label_width(), **store)
+
+
+@functools.cache
+def subgoal_label_width() -> int:
+    """Subgoal labels per instruction for the grounding loss: the most subgoals of a task type."""
+    from kitchen_mj import tasks
+
+    return max(t.num_subgoals for t in tasks.TASKS)
 
 
 @functools.cache
 def _subgoal_rows() -> dict[str, np.ndarray]:
-    """Each task type's subgoal object ids, in order, 0-padded to the longest task's count."""
+    """Each task type's subgoal object ids, in order, 0-padded to ``subgoal_label_width()``."""
     from kitchen_mj import tasks, world
 
-    width = max(t.num_subgoals for t in tasks.TASKS)
+    width = subgoal_label_width()
     return {t.name: np.asarray([world.OBJECT_IDS[obj] for _, obj in t.subgoals] + [0] * (width - t.num_subgoals),
                                np.int16) for t in tasks.TASKS}
 

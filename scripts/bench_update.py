@@ -54,6 +54,7 @@ from agent import machine
 from agent.interrupt import ctrl_c_interrupts
 from agent.dqn import DoubleDQN, make_adam
 from agent.models import ModelConfig
+from agent.trainer import subgoal_label_width
 from kitchen_mj import language
 
 
@@ -207,9 +208,10 @@ def frozen_learner(opts, grounding: float = 0.0) -> DoubleDQN:
                      grounding_weight=grounding)
 
 
-def feature_batch(rng, learner: DoubleDQN, pool: np.ndarray, batch: int) -> dict:
+def feature_batch(rng, learner: DoubleDQN, pool: np.ndarray, batch: int, labels: np.ndarray | None = None) -> dict:
     """A batch as the replay of features gives it: float16 features, instructions from ``pool``
-    (s and s' share one), up to 5 distinct ids in view, n_sg 0..2."""
+    (s and s' share one), up to 5 distinct ids in view, n_sg 0..2; with ``labels`` (one row per pool
+    instruction), each sample's subgoal labels as ``obs["subgoal_objects"]``."""
     shape = learner.online.feature_shape()
     idx = rng.integers(0, len(pool), batch)
 
@@ -223,8 +225,11 @@ def feature_batch(rng, learner: DoubleDQN, pool: np.ndarray, batch: int) -> dict
                 "subgoals_done": torch.from_numpy(rng.integers(0, 3, batch)),
                 "action_mask": torch.from_numpy(rng.random((batch, 211)) < 0.2)}
 
-    return {"obs": obs(), "next_obs": obs(), "action": torch.from_numpy(rng.integers(0, 8, batch)),
-            "ret": torch.randn(batch), "discount": torch.full((batch,), 0.97)}
+    out = {"obs": obs(), "next_obs": obs(), "action": torch.from_numpy(rng.integers(0, 8, batch)),
+           "ret": torch.randn(batch), "discount": torch.full((batch,), 0.97)}
+    if labels is not None:
+        out["obs"]["subgoal_objects"] = torch.from_numpy(labels[idx])
+    return out
 
 
 def instruction_pool(rng, opts) -> np.ndarray:
@@ -245,19 +250,16 @@ def frozen_rows(opts, rng, sizes: list[int]) -> None:
         profile_updates(learner, batches, opts, f"frozen encoder (features), model={opts.model} batch={opts.batch_size}")
         return
     weights = [0.0] + ([opts.grounding_loss] if opts.grounding_loss > 0 else [])
-    labels = rng.integers(1, 30, (len(pool), 2))  # two object ids per pool instruction
+    labels = rng.integers(1, 30, (len(pool), subgoal_label_width()))  # random object ids per pool instruction
     rows = [(b, w) for b in sizes for w in weights]
     learners = {r: frozen_learner(opts, r[1]) for r in rows}
     times: dict = {r: [] for r in rows}
     made = {}
-    row_of = {x.tobytes(): i for i, x in enumerate(pool)}
     for r, learner in learners.items():
         made[r] = []
         for _ in range(5 + opts.updates):
-            batch = feature_batch(rng, learner, pool, r[0])
+            batch = feature_batch(rng, learner, pool, r[0], labels)
             batch["next_obs"]["tokens"] = batch["obs"]["tokens"]
-            batch["obs"]["subgoal_objects"] = torch.from_numpy(
-                labels[[row_of[x.tobytes()] for x in batch["obs"]["tokens"].numpy()]])
             made[r].append(batch)
         for batch in made[r][:5]:  # warm-up
             learner.update(batch)
