@@ -131,6 +131,10 @@ class TrainConfig:
     """probability that a pickup training episode whose description (renamed or its own) names a landmark ("the toaster") has each landmark replaced by another object's name ("the butter knife between the apple and the lettuce"; kitchen_mj.language.swap_landmarks; 0: off). Training envs only, never evaluation"""
     grounding_loss: float = 0.0
     """weight of a supervised term in each update beside the TD loss: cross-entropy of the cross-modal attention's object logits against the object of each subgoal of the sampled instructions' tasks, which the training episodes know (DoubleDQN.grounding_loss; models ours and full; 0: off, the paper's reward-only setting). Training descriptions only, never a held-out one or an unseen task type"""
+    pickup_settings: str = ""
+    """settings the pickup stage trains with instead of the run's, as key=value pairs separated by commas, e.g. grounding_loss=1.0,replay_ratio=0.125; keys: replay_ratio, grounding_loss, landmark_swap, name_swap, task_swap, word_dropout ('': the run's settings)"""
+    place_slice_settings: str = ""
+    """the same for the place/slice stage, e.g. grounding_loss=0 ('': the run's settings)"""
     reset_replay_each_stage: bool = False
     """empty the replay buffer when a new stage starts (default: keep the earlier stage's data)"""
 
@@ -168,7 +172,8 @@ MODE_PRESETS: dict[str, dict] = {
 # Settings added since older checkpoints were written, with the value that trains as those runs did
 # (a default that is on now would otherwise switch on halfway through a resumed run).
 ABSENT_FROM_OLDER_CHECKPOINTS = {"name_swap": 0.0, "task_swap": 0.0, "landmark_swap": 0.0, "mode": "end_to_end", "pickup_share": 0.0, "encoder_weights": "",
-                                 "background_update": False, "grounding_loss": 0.0}
+                                 "background_update": False, "grounding_loss": 0.0,
+                                 "pickup_settings": "", "place_slice_settings": ""}
 # The models with cross-modal attention, whose object logits --grounding-loss trains.
 GROUNDED_MODELS = ("ours", "full")
 # Settings of older checkpoints that this code no longer has (measured not to pay; ignored on resume).
@@ -239,6 +244,37 @@ def resumed_config(cfg: TrainConfig, saved: dict, given: set[str] = frozenset())
     return dataclasses.replace(cfg, **saved, resume=True)
 
 
+# The settings a stage can train with otherwise (--pickup-settings, --place-slice-settings).
+STAGE_SETTINGS = ("replay_ratio", "grounding_loss", "landmark_swap", "name_swap", "task_swap", "word_dropout")
+
+
+def stage_settings(cfg: TrainConfig, stage: str) -> dict[str, float]:
+    """What ``--<stage>-settings`` sets, parsed; SystemExit naming the flag and what it accepts."""
+    flag = f"--{stage.replace('_', '-')}-settings"
+    text = getattr(cfg, f"{stage}_settings")
+    out: dict[str, float] = {}
+    for item in str(text).split(","):
+        if not item.strip():
+            continue
+        key, sep, value = (part.strip() for part in item.partition("="))
+        key = key.replace("-", "_")
+        if not sep or key not in STAGE_SETTINGS:
+            raise SystemExit(f"{flag} takes key=value pairs separated by commas, with keys from "
+                             f"{', '.join(STAGE_SETTINGS)}; got {item.strip()!r} in {text!r}")
+        if key in out:
+            raise SystemExit(f"{flag} sets {key} twice in {text!r}")
+        try:
+            out[key] = float(value)
+        except ValueError:
+            raise SystemExit(f"{flag}: {key} takes a number, got {value!r} in {text!r}") from None
+    return out
+
+
+def stage_config(cfg: TrainConfig, stage: str) -> TrainConfig:
+    """The settings a stage trains with: the run's, with those its ``--<stage>-settings`` gives."""
+    return dataclasses.replace(cfg, **stage_settings(cfg, stage))
+
+
 def stages_of(cfg: TrainConfig) -> list[str]:
     return [s.strip() for s in cfg.curriculum.split(",") if s.strip()]
 
@@ -288,4 +324,12 @@ def check_config(cfg: TrainConfig) -> list[str]:
         raise SystemExit(f"--replay-ratio must be >= 0 (updates per env step), got {cfg.replay_ratio}")
     if cfg.mode == "end_to_end" and cfg.encoder_weights:
         raise SystemExit("--encoder-weights is for --mode frozen; end to end the CNN starts from random weights")
+    for stage in STAGES:  # also a stage this curriculum leaves out: its settings are checked all the same
+        overrides = stage_settings(cfg, stage)
+        if overrides:
+            try:
+                check_config(dataclasses.replace(cfg, **overrides, pickup_settings="", place_slice_settings=""))
+            except SystemExit as err:
+                raise SystemExit(f"--{stage.replace('_', '-')}-settings {getattr(cfg, f'{stage}_settings')!r}: "
+                                 f"{err}") from None
     return stages

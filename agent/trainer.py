@@ -44,7 +44,8 @@ from agent.checkpoint import (CheckpointError, CheckpointWriteError, capture_rng
                               load_checkpoint, load_replay, restore_rng, save_checkpoint, save_replay)
 from agent.collect import (evaluate, make_envs, make_eval_env, physics_error, record_physics_error, store_step,
                            with_mask)
-from agent.config import DEFAULT_ENCODER_WEIGHTS, RETIRED, TrainConfig, check_config, resumed_config
+from agent.config import (DEFAULT_ENCODER_WEIGHTS, RETIRED, TrainConfig, check_config, resumed_config,
+                          stage_config, stage_settings)
 from agent.dqn import DoubleDQN, amp_bf16_warning, batch_to_torch, linear_schedule, resolve_amp_bf16
 from agent.logs import Logger, Profiler
 from agent.models import ModelConfig
@@ -384,11 +385,18 @@ class Trainer:
                     if cfg.reset_replay_each_stage:
                         rb.clear()
                 stage = stages[c["stage"]]
+                scfg = stage_config(cfg, stage)  # with what --<stage>-settings gives
+                joined()
+                learner.grounding_weight = scfg.grounding_loss
                 budget = stage_budget(cfg, stage)
                 stage_start_e = cfg.start_e if c["stage"] == 0 else cfg.finetune_start_e
                 training = not self._stage_done()  # False: only the finished stage's evaluation is left
                 eval_envs: dict = {}
                 if training:
+                    own = stage_settings(cfg, stage)
+                    if own:
+                        self.log(f"stage {stage}: " + ", ".join(f"{k}={v:g}" for k, v in own.items()) +
+                                 f" (--{stage.replace('_', '-')}-settings; the rest as the run's)")
                     if c["stage_steps"] == 0:  # where this stage's rows begin, for plot_learning.py --last-stage
                         logger.scalar("charts/stage_start", c["stage"], c["env_steps"])
                     c["stage_evaluated"] = False
@@ -450,7 +458,7 @@ class Trainer:
                     c["env_steps"] += n_real
                     c["stage_steps"] += n_real
                     if len(rb) >= learn_after:
-                        c["updates_due"] += n_real * cfg.replay_ratio
+                        c["updates_due"] += n_real * scfg.replay_ratio
                     else:  # e.g. resumed without its replay, or a stage emptied it
                         c["updates_due"] = 0.0
                     self.epsilon = epsilon = linear_schedule(stage_start_e, cfg.end_e,
@@ -462,7 +470,7 @@ class Trainer:
                     for _ in range(n_updates):
                         with prof.section("sample"):
                             sample = rb.sample(cfg.batch_size, self.rng)
-                            word_dropout(sample, cfg.word_dropout, self.rng, unk=self.language.UNK,
+                            word_dropout(sample, scfg.word_dropout, self.rng, unk=self.language.UNK,
                                          pad=self.language.PAD)
                             batch = batch_to_torch(sample, device)
                         with prof.section("update"):  # with background_update: the wait for the one before
@@ -545,7 +553,7 @@ class Trainer:
         groups stepping in turn, so that one steps while the learner works on the other's step,
         ran no faster here, 254 against 264 env steps/s: the learner's acting and feature passes
         cost per call, and there were twice as many calls; docs/speed.md.)"""
-        envs = make_envs(self.cfg, stage)
+        envs = make_envs(stage_config(self.cfg, stage), stage)
         obs, info = envs.reset(seed=int(self.rng.integers(2**31 - 1)))
         if not all(str(text).strip() for text in obs["instruction"]):
             raise RuntimeError(f"the vector env returned a blank instruction: {obs['instruction']!r}")

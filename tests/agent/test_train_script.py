@@ -417,6 +417,15 @@ def test_landmark_swap_wraps_the_pickup_envs_and_reaches_their_episodes():
     (["--task-swap", "-0.1"], "--task-swap must be a probability in [0, 1], got -0.1"),
     (["--landmark-swap", "1.5"], "--landmark-swap must be a probability in [0, 1], got 1.5"),
     (["--mod", "rnn"], "unrecognized arguments: --mod rnn"),  # no abbreviations: not read as --model
+    (["--pickup-settings", "batch_size=64"],
+     "--pickup-settings takes key=value pairs separated by commas, with keys from replay_ratio, grounding_loss, "
+     "landmark_swap, name_swap, task_swap, word_dropout; got 'batch_size=64'"),
+    (["--pickup-settings", "grounding_loss=1,grounding_loss=2"], "--pickup-settings sets grounding_loss twice"),
+    (["--place-slice-settings", "replay_ratio=fast"], "--place-slice-settings: replay_ratio takes a number, got 'fast'"),
+    (["--place-slice-settings", "landmark_swap=2"],
+     "--place-slice-settings 'landmark_swap=2': --landmark-swap must be a probability in [0, 1], got 2.0"),
+    (["--model", "rnn", "--pickup-settings", "grounding_loss=1"],
+     "--pickup-settings 'grounding_loss=1': --grounding-loss trains the cross-modal attention's object logits"),
 ])
 def test_bad_arguments_exit_with_a_message(bad, message):
     """Each bad argument is refused with its own message (what was wrong and what is accepted),
