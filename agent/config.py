@@ -24,6 +24,7 @@ import argparse
 import ast
 import dataclasses
 import inspect
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -127,12 +128,12 @@ class TrainConfig:
     """probability that a pickup training episode is described by another pickup task's training description with its object renamed to this task's (kitchen_mj.envs.PickupNameSwap; 0: off). Training envs only, never evaluation"""
     task_swap: float = 0.5
     """probability that a seen place/slice training episode is described by another seen task's training description of its kind (place or slice) with both objects renamed to this task's (kitchen_mj.envs.PickupNameSwap's task_p; 0: off, as before 2026-12-23). Training envs only, never evaluation; never into an unseen task type"""
-    landmark_swap: float = 0.0
+    landmark_swap: float = 0.5
     """probability that a pickup training episode whose description (renamed or its own) names a landmark ("the toaster") has each landmark replaced by another object's name ("the butter knife between the apple and the lettuce"; kitchen_mj.language.swap_landmarks; 0: off). Training envs only, never evaluation"""
     grounding_loss: float = 0.0
     """weight of a supervised term in each update beside the TD loss: cross-entropy of the cross-modal attention's object logits against the object of each subgoal of the sampled instructions' tasks, which the training episodes know (DoubleDQN.grounding_loss; models ours and full; 0: off, the paper's reward-only setting). Training descriptions only, never a held-out one or an unseen task type"""
-    pickup_settings: str = ""
-    """settings the pickup stage trains with instead of the run's, as key=value pairs separated by commas, e.g. grounding_loss=1.0,replay_ratio=0.125; keys: replay_ratio, grounding_loss, landmark_swap, name_swap, task_swap, word_dropout ('': the run's settings)"""
+    pickup_settings: str = "grounding_loss=1.0,replay_ratio=0.125"
+    """settings the pickup stage trains with instead of the run's, as key=value pairs separated by commas; keys: replay_ratio, grounding_loss, landmark_swap, name_swap, task_swap, word_dropout ('': the run's settings). The default's grounding term is left out for a model without cross-modal attention (rnn, gated_attention, no_cross_modal) unless this is given"""
     place_slice_settings: str = ""
     """the same for the place/slice stage, e.g. grounding_loss=0 ('': the run's settings)"""
     reset_replay_each_stage: bool = False
@@ -166,7 +167,7 @@ MODE_PRESETS: dict[str, dict] = {
                    "buffer_size": 100_000, "batch_size": 32, "replay_ratio": 0.25, "target_update_period": 1000,
                    "average_horizon": 2000, "eval_every": 50_000,
                    "eval_splits_place_slice": "unseen_desc,obj_obj,task_obj", "task_swap": 0.0,
-                   "background_update": False},
+                   "background_update": False, "landmark_swap": 0.0, "pickup_settings": ""},
 }
 
 # Settings added since older checkpoints were written, with the value that trains as those runs did
@@ -181,10 +182,32 @@ RETIRED = ("update_thread", "update_burst")
 
 
 def preset(mode: str, **overrides) -> TrainConfig:
-    """A config of ``mode`` with that mode's preset values, then ``overrides``."""
+    """A config of ``mode`` with that mode's preset values, then ``overrides``; for a model without
+    cross-modal attention, the default ``pickup_settings`` without its grounding term (``for_model``)."""
     if mode not in MODES:
         raise ValueError(f"mode must be one of {', '.join(MODES)}; got {mode!r}")
-    return dataclasses.replace(TrainConfig(), mode=mode, **{**MODE_PRESETS[mode], **overrides})
+    cfg = dataclasses.replace(TrainConfig(), mode=mode, **{**MODE_PRESETS[mode], **overrides})
+    return for_model(cfg, set(overrides))[0]
+
+
+def without_grounding(settings: str) -> str:
+    """A stage's settings string with its ``grounding_loss`` pair left out."""
+    return ",".join(item.strip() for item in settings.split(",")
+                    if item.strip() and item.partition("=")[0].strip().replace("-", "_") != "grounding_loss")
+
+
+def for_model(cfg: TrainConfig, given: set[str] = frozenset()) -> tuple[TrainConfig, str]:
+    """``cfg``, with the default ``pickup_settings``' grounding term left out when the model has no
+    cross-modal attention for it to train and ``pickup_settings`` was not ``given``; and a line
+    saying so ('' when nothing changed). A term asked for explicitly is left for check_config to refuse."""
+    if cfg.model in GROUNDED_MODELS or "pickup_settings" in given:
+        return cfg, ""
+    kept = without_grounding(cfg.pickup_settings)
+    if kept == cfg.pickup_settings:
+        return cfg, ""
+    return (dataclasses.replace(cfg, pickup_settings=kept),
+            f"model {cfg.model} has no cross-modal attention: the pickup stage trains without the default's "
+            f"grounding term (--pickup-settings {kept!r})")
 
 
 def field_docs(cls=TrainConfig) -> dict[str, str]:
@@ -205,6 +228,10 @@ def _str2bool(text: str) -> bool:
     raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
 
 
+def _shown(value) -> str:
+    return "''" if value == "" else f"{value}"
+
+
 def build_parser(description: str = "") -> argparse.ArgumentParser:
     """An argparse parser with one flag per TrainConfig field (defaults suppressed, to tell given flags)."""
     # allow_abbrev=False: a shortened flag (--mod) is refused, not read as the one it begins
@@ -215,7 +242,7 @@ def build_parser(description: str = "") -> argparse.ArgumentParser:
     for f in dataclasses.fields(TrainConfig):
         flag = "--" + f.name.replace("_", "-")
         default = getattr(defaults, f.name)
-        shown = f"{default}" + "".join(f"; {m}: {p[f.name]}" for m, p in MODE_PRESETS.items() if f.name in p)
+        shown = _shown(default) + "".join(f"; {m}: {_shown(p[f.name])}" for m, p in MODE_PRESETS.items() if f.name in p)
         text = f"{docs.get(f.name, '')} (default: {shown})".replace("%", "%%")  # argparse %-formats help
         kwargs = dict(default=argparse.SUPPRESS, help=text)
         if isinstance(default, bool):
@@ -232,7 +259,10 @@ def parse_args(argv=None, description: str = "") -> tuple[TrainConfig, set[str]]
     mode = given.get("mode", TrainConfig.mode)
     if mode not in MODES:
         raise SystemExit(f"--mode must be one of {', '.join(MODES)}, got {mode!r}")
-    return dataclasses.replace(TrainConfig(), **{**MODE_PRESETS[mode], **given}), set(given)
+    cfg, note = for_model(dataclasses.replace(TrainConfig(), **{**MODE_PRESETS[mode], **given}), set(given))
+    if note:
+        print(note, file=sys.stderr)
+    return cfg, set(given)
 
 
 def resumed_config(cfg: TrainConfig, saved: dict, given: set[str] = frozenset()) -> TrainConfig:

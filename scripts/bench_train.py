@@ -4,12 +4,14 @@ env steps, computing frozen features, acting, updates, replay sampling and write
 over windows of env steps.
 
     MUJOCO_GL=egl python scripts/bench_train.py --compare --json     # both modes in turn, one JSON object
+    MUJOCO_GL=egl python scripts/bench_train.py --compare --stage place_slice   # the second stage's settings
     MUJOCO_GL=egl python scripts/bench_train.py --mode frozen --steps 8000
     MUJOCO_GL=egl python scripts/bench_train.py --mode end_to_end --encoder small --steps 4000
 
 Each mode runs with its defaults (``agent.config``: the frozen mode's, or ``--mode end_to_end``'s
-preset; ``--set NAME=VALUE`` overrides one, e.g. ``--set batch_size=512``), on the pickup stage's
-training envs, at a fixed epsilon, with evaluation and saving off, in a throwaway runs folder;
+preset; ``--set NAME=VALUE`` overrides one, e.g. ``--set batch_size=512``), on one stage's
+training envs with that stage's settings (``--stage``: pickup, the default, or place_slice, which
+trains at its own replay ratio and without the pickup stage's grounding term), at a fixed epsilon, with evaluation and saving off, in a throwaway runs folder;
 windows before the updates start are left out of the medians. ``--compare`` runs the frozen mode,
 then end to end, in one process on the same machine, and prints
 ``{"end_to_end": {...}, "frozen": {...}, "ratio": {...}}`` with ``--json``.
@@ -35,7 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np  # noqa: E402
 
 from agent import machine  # noqa: E402
-from agent.config import MODES, TrainConfig, preset  # noqa: E402
+from agent.config import MODES, STAGES, TrainConfig, preset, stage_config  # noqa: E402
 from agent.interrupt import ctrl_c_interrupts  # noqa: E402
 from agent.logs import Profiler  # noqa: E402
 
@@ -89,10 +91,10 @@ def parse_set(items: list[str]) -> dict:
 def run_mode(mode: str, opts, runs_dir: str, overrides: dict) -> dict:
     from agent.trainer import Trainer
 
-    base = preset(mode)
+    base = preset(mode, model=opts.model)
     settings = dict(
-        run_name=f"bench_{mode}", runs_dir=runs_dir, model=opts.model, curriculum="pickup",
-        pickup_steps=opts.steps + opts.learning_starts, learning_starts=opts.learning_starts,
+        run_name=f"bench_{mode}", runs_dir=runs_dir, model=opts.model, curriculum=opts.stage,
+        **{f"{opts.stage}_steps": opts.steps + opts.learning_starts}, learning_starts=opts.learning_starts,
         buffer_size=max(20_000, 2 * (opts.steps + opts.learning_starts)), start_e=opts.epsilon, end_e=opts.epsilon,
         eval_episodes=0, save_every=0, save_replay=False, log_every=10**9, progress=False)
     if opts.encoder:
@@ -110,10 +112,10 @@ def run_mode(mode: str, opts, runs_dir: str, overrides: dict) -> dict:
     if not rows:
         raise SystemExit("bench_train: no measurement window with updates: raise --steps")
     med = {k: float(np.median([r[k] for r in rows])) for k in rows[0]}
-    c = trainer.cfg
+    c = stage_config(trainer.cfg, opts.stage)  # the settings the stage trained with
     return {
         "env_steps_per_s": med["sps"], "updates_per_s": med["ups"], "samples_per_s": med["samples_ps"],
-        "batch_size": c.batch_size, "replay_ratio": c.replay_ratio,
+        "stage": opts.stage, "batch_size": c.batch_size, "replay_ratio": c.replay_ratio, "grounding_loss": c.grounding_loss,
         "samples_per_env_step": c.batch_size * c.replay_ratio, "num_envs": c.num_envs,
         "torch_threads": c.torch_threads, "encoder": c.encoder, "text_encoder": c.text_encoder, "model": c.model,
         "amp_bf16": trainer.learner.amp_bf16, "windows": len(rows), "window_env_steps": opts.window,
@@ -126,7 +128,7 @@ def report(mode: str, r: dict) -> str:
     fr = " ".join(f"{k}={v:.2f}" for k, v in r["time_fractions"].items())
     return (f"  {mode:10s} env_steps/s={r['env_steps_per_s']:.1f} updates/s={r['updates_per_s']:.2f} "
             f"samples/s={r['samples_per_s']:.0f} (batch {r['batch_size']} x {r['replay_ratio']:g} updates per env "
-            f"step = {r['samples_per_env_step']:g} samples per env step; {r['num_envs']} envs, "
+            f"step = {r['samples_per_env_step']:g} samples per env step, grounding term {r['grounding_loss']:g}; {r['num_envs']} envs, "
             f"{r['torch_threads']} torch threads, {r['encoder']} encoder)\n"
             f"  {'':10s} time fractions (median of {r['windows']} windows of {r['window_env_steps']} env steps): {fr}")
 
@@ -137,6 +139,8 @@ def main(argv=None) -> int:
     p.add_argument("--mode", default="frozen", choices=MODES, help="which training mode to run (without --compare)")
     p.add_argument("--compare", action="store_true", help="run the frozen mode, then end to end, in this process")
     p.add_argument("--json", action="store_true", help="print one JSON object (the figures) instead of text")
+    p.add_argument("--stage", default="pickup", choices=STAGES,
+                   help="the stage whose training envs and settings (--pickup-settings, --place-slice-settings) run")
     p.add_argument("--steps", type=int, default=6000, help="env steps to run after learning starts, per mode")
     p.add_argument("--learning-starts", type=int, default=2000, help="transitions before updates start")
     p.add_argument("--window", type=int, default=1000, help="env steps per measurement window")
@@ -164,7 +168,7 @@ def main(argv=None) -> int:
     if opts.json:
         print(json.dumps(out, indent=1))
         return 0
-    print(f"bench_train: {opts.steps} env steps per mode after {opts.learning_starts} without updates, "
+    print(f"bench_train: the {opts.stage} stage, {opts.steps} env steps per mode after {opts.learning_starts} without updates, "
           f"epsilon {opts.epsilon}, model {opts.model}" + (f", --set {' '.join(opts.set)}" if opts.set else ""))
     print(f"  {machine.describe()}")
     for mode in modes:

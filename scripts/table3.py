@@ -7,7 +7,9 @@ curriculum and budget, evaluate each, and print the table.
 
 Each model trains in its own ``scripts/train.py`` process as ``runs/<prefix>_<model>``, with
 ``--curriculum pickup,place_slice`` and the same budgets, seed and extra ``--train-arg`` s, so
-the rows differ only in ``--model``. A rerun of the same command continues where it stopped:
+the rows differ only in ``--model``. Every row trains from the reward alone: train.py's pickup
+stage without its supervised grounding term (``--pickup-settings`` with ``grounding_loss`` left
+out), which only the models with cross-modal attention could take. A rerun of the same command continues where it stopped:
 a run with a checkpoint is resumed (a finished one trains no further), and an evaluation is
 reused while its checkpoint's counters and the evaluation settings are unchanged. Ctrl-C stops the training in
 progress with a save. Each final checkpoint is evaluated by ``scripts/evaluate.py`` (greedy,
@@ -159,6 +161,20 @@ def averaging(train_args: list[str]) -> bool:
     if horizon is None:
         horizon = str(MODE_PRESETS.get(mode, {}).get("average_horizon", TrainConfig.average_horizon))
     return horizon.strip() not in ("0", "")
+
+
+def reward_only(train_args: list[str]) -> list[str]:
+    """What keeps every row's training reward-only, as the paper's Table 3 compares the models: the
+    pickup stage's settings of the --mode given without train.py's supervised grounding term, which only
+    models with cross-modal attention could take; nothing when ``train_args`` set --pickup-settings."""
+    from agent.config import MODE_PRESETS, TrainConfig, without_grounding
+
+    if _last_given(train_args, "pickup-settings") is not None:
+        return []
+    mode = _last_given(train_args, "mode") or TrainConfig.mode
+    settings = MODE_PRESETS.get(mode, {}).get("pickup_settings", TrainConfig.pickup_settings)
+    kept = without_grounding(settings)
+    return [] if kept == settings else [f"--pickup-settings={kept}"]
 
 
 def run_to_the_end(cmd: list[str]) -> tuple[int, bool]:
@@ -692,7 +708,7 @@ def main(argv=None) -> int:
     if "averaged" in weights and not averaging(args.train_arg):
         ap.error("--weights averaged needs runs that keep an average: add --train-arg=--average-horizon=N (N >= 4)")
 
-    implicit = []  # what a run under Ray is given besides the --train-arg s (which win): no progress bar in
+    implicit = reward_only(args.train_arg)  # given besides the --train-arg s (which win); under Ray, also no progress bar in
     if args.ray is not None:  # the logs, and the GPU Ray gives it (CUDA_VISIBLE_DEVICES) when it asks for one
         if _last_given(args.train_arg, "progress") is None:
             implicit += ["--progress", "false"]

@@ -294,6 +294,37 @@ def test_same_command_repeats_itself_across_the_stage_switch(tmp_path, mode):
             assert torch.equal(value, learner2[kind][key]), (kind, key)
 
 
+def test_the_default_pickup_stage_has_the_grounding_term_and_models_without_cross_modal_attention_train_without_it(capsys):
+    """The default: the pickup stage at replay ratio 0.125 with the grounding term, landmark swaps,
+    the place/slice stage at the run's 0.0625 without it; --mode end_to_end is the paper's (neither).
+    A model without cross-modal attention trains the default without the term, and says so; the term
+    asked for on such a model is refused."""
+    cfg, given = config.parse_args([])
+    assert cfg.landmark_swap == 0.5 and config.check_config(cfg) == ["pickup", "place_slice"]
+    pickup, place = config.stage_config(cfg, "pickup"), config.stage_config(cfg, "place_slice")
+    assert (pickup.grounding_loss, pickup.replay_ratio) == (1.0, 0.125)
+    assert (place.grounding_loss, place.replay_ratio) == (0.0, 0.0625)
+    assert capsys.readouterr().err == ""
+    e2e, _ = config.parse_args(["--mode", "end_to_end"])
+    assert e2e.landmark_swap == 0.0 and config.stage_settings(e2e, "pickup") == {} and e2e.grounding_loss == 0.0
+    for model in ("rnn", "gated_attention", "no_cross_modal"):
+        cfg, _ = config.parse_args(["--model", model])
+        assert config.stage_settings(cfg, "pickup") == {"replay_ratio": 0.125}, model
+        config.check_config(cfg)
+        assert f"model {model} has no cross-modal attention" in capsys.readouterr().err
+        assert config.preset("frozen", model=model).pickup_settings == "replay_ratio=0.125"
+    cfg, _ = config.parse_args(["--model", "full"])
+    assert config.stage_config(cfg, "pickup").grounding_loss == 1.0
+    cfg, _ = config.parse_args(["--model", "rnn", "--pickup-settings", "grounding_loss=0.5"])
+    with pytest.raises(SystemExit, match="--pickup-settings 'grounding_loss=0.5': --grounding-loss trains"):
+        config.check_config(cfg)
+    # from Python: the dataclass's default on such a model is refused with the flag named
+    with pytest.raises(SystemExit, match="--pickup-settings 'grounding_loss=1.0,replay_ratio=0.125'"):
+        config.check_config(config.TrainConfig(model="rnn"))
+    assert config.without_grounding(" grounding-loss=1, replay_ratio=0.125 ,word_dropout=0.1") == \
+        "replay_ratio=0.125,word_dropout=0.1"
+
+
 def test_resume_keeps_renaming_off_for_a_checkpoint_older_than_it():
     """A checkpoint written before --name-swap existed trained without it: resuming one keeps it off
     (it is on by default now), unless the command line gives it; a newer checkpoint keeps its own.
@@ -327,6 +358,9 @@ def test_resume_keeps_renaming_off_for_a_checkpoint_older_than_it():
     before = {k: v for k, v in old_config.items() if k != "background_update"}
     assert resumed(args, before, given).background_update is False
     assert resumed(args, {**before, "background_update": True}, given).background_update is True
+    # the pickup stage's grounding term and landmark swaps (on by default since 2026-12-24) stay off too
+    r = resumed(args, {k: v for k, v in old_config.items() if k not in ("pickup_settings", "landmark_swap")}, given)
+    assert r.pickup_settings == "" and r.landmark_swap == 0.0
 
 
 def test_renaming_wraps_only_training_envs_of_a_stage_with_pickups():

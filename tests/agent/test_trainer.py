@@ -187,7 +187,8 @@ def test_a_stage_trains_with_its_own_settings_and_the_next_with_the_runs(tmp_pat
                  pickup_settings="grounding_loss=1.0, replay_ratio=1.0", **{**TINY, "max_steps": 10, "replay_ratio": 0.125})
     trainer = Trainer(cfg, log=_quiet)
     pickup = trainer.train(max_env_steps=150)  # the pickup stage, to its end
-    assert pickup["stage"] == 0 and pickup["env_steps"] == 150 and trainer.learner.grounding_weight == 1.0
+    # a step of the 2 envs counts 1 or 2 env steps (an autoreset row is not one), so the stage may end at 151
+    assert pickup["stage"] == 0 and 150 <= pickup["env_steps"] <= 151 and trainer.learner.grounding_weight == 1.0
     # one update per env step once the replay holds 60 transitions (its autoreset rows fill it a
     # little sooner than env steps count): about (150 - 60) * 1.0, against 11 at the run's 0.125
     assert 85 <= pickup["updates"] <= 100, pickup
@@ -201,7 +202,7 @@ def test_a_stage_trains_with_its_own_settings_and_the_next_with_the_runs(tmp_pat
     assert abs((last["updates"] - pickup["updates"]) - 250 * 0.125) <= 2, (pickup, last)  # the run's ratio
     with open(tmp_path / "staged" / "metrics.csv") as f:
         steps = [int(r["step"]) for r in csv.DictReader(f) if r["tag"] == "losses/grounding_loss"]
-    assert steps and max(steps) <= 150  # the term only in the pickup stage
+    assert steps and max(steps) <= pickup["env_steps"]  # the term only in the pickup stage
 
 
 def test_the_grounding_loss_is_refused_for_a_model_without_cross_modal_attention(tmp_path):

@@ -263,8 +263,20 @@ def test_bench_train_compare_prints_both_modes_as_one_json_object():
         r = report[mode]
         for key in ("env_steps_per_s", "updates_per_s", "samples_per_s", "batch_size"):
             assert r[key] > 0, (mode, key)
-        assert r["batch_size"] == 16 and r["samples_per_s"] == pytest.approx(r["updates_per_s"] * 16, rel=0.01)
+        # medians over windows, each of its own figure; a batch counts as sampled when it is handed to the
+        # update and the update when it finishes (in its own thread in the frozen mode): near, not equal
+        assert r["batch_size"] == 16 and r["samples_per_s"] == pytest.approx(r["updates_per_s"] * 16, rel=0.15)
     assert report["frozen"]["encoder"] == "small" and report["end_to_end"]["encoder"] == "nature"
+    # each mode's pickup stage as train.py trains it: the frozen default with the grounding term at 0.125
+    assert (report["frozen"]["replay_ratio"], report["frozen"]["grounding_loss"]) == (0.125, 1.0)
+    assert (report["end_to_end"]["replay_ratio"], report["end_to_end"]["grounding_loss"]) == (0.25, 0.0)
+    assert report["frozen"]["stage"] == report["end_to_end"]["stage"] == "pickup"
+    # the place/slice stage at its own settings: the run's replay ratio, no grounding term
+    out = run("scripts/bench_train.py", "--mode", "frozen", "--stage", "place_slice", "--json", "--steps", "200",
+              "--window", "100", "--learning-starts", "100", "--set", "num_envs=2", "--set", "batch_size=16", timeout=600)
+    place = json.loads(out)["frozen"]
+    assert (place["stage"], place["replay_ratio"], place["grounding_loss"]) == ("place_slice", 0.0625, 0.0)
+    assert place["updates_per_s"] > 0 and place["samples_per_env_step"] == 1.0
     assert report["ratio"]["samples_per_s"] == pytest.approx(
         report["frozen"]["samples_per_s"] / report["end_to_end"]["samples_per_s"])
 

@@ -214,6 +214,28 @@ def test_table3_refuses_bad_arguments(tmp_path):
     assert dry.returncode == 0 and dry.stdout.count("scripts/train.py") == 5 and not list(tmp_path.iterdir())
 
 
+def test_every_table3_row_trains_from_the_reward_alone(tmp_path):
+    """train.py's default pickup stage has a supervised grounding term that only models with
+    cross-modal attention can take: table3.py leaves it out of every row, so that the rows differ
+    in the model only; a --pickup-settings of the user's, or the end-to-end mode (which has none), is left as it is."""
+    steps = ("--pickup-steps", "5", "--place-slice-steps", "5", "--dry-run")
+    dry = table3(*steps, runs=tmp_path)
+    lines = dry.stdout.strip().splitlines()
+    assert dry.returncode == 0 and len(lines) == 5, dry.stderr[-1500:]
+    assert all(line.count("--pickup-settings") == 1 and "--pickup-settings=replay_ratio=0.125" in line for line in lines)
+    assert not any("grounding" in line for line in lines)
+    e2e = table3(*steps, "--train-arg=--mode=end_to_end", runs=tmp_path)
+    assert e2e.returncode == 0 and "--pickup-settings" not in e2e.stdout
+    own = table3(*steps, "--train-arg=--pickup-settings=replay_ratio=0.25", runs=tmp_path)
+    assert own.returncode == 0 and all(line.count("--pickup-settings") == 1 for line in own.stdout.strip().splitlines())
+    assert "--pickup-settings=replay_ratio=0.25" in own.stdout
+    # what train.py then trains for (c), parsed as it parses it
+    from agent import config
+
+    cfg, given = config.parse_args(["--model", "ours", "--pickup-settings=replay_ratio=0.125"])
+    assert config.stage_config(cfg, "pickup").grounding_loss == 0.0 and config.stage_config(cfg, "pickup").replay_ratio == 0.125
+
+
 def test_table3_reads_train_py_defaults_and_the_last_average_horizon_given():
     import dataclasses
     import importlib.util
