@@ -393,7 +393,7 @@ class Trainer:
                 training = not self._stage_done()  # False: only the finished stage's evaluation is left
                 eval_envs: dict = {}
                 if training:
-                    own = stage_settings(cfg, stage)
+                    own = stage_settings(cfg, stage)  # what scfg took from --<stage>-settings
                     if own:
                         self.log(f"stage {stage}: " + ", ".join(f"{k}={v:g}" for k, v in own.items()) +
                                  f" (--{stage.replace('_', '-')}-settings; the rest as the run's)")
@@ -402,7 +402,7 @@ class Trainer:
                     c["stage_evaluated"] = False
                     self.epsilon = linear_schedule(stage_start_e, cfg.end_e, int(cfg.exploration_fraction * budget),
                                                    c["stage_steps"])
-                    groups = self._start_groups(stage)
+                    groups = self._start_groups(stage, scfg)
                 def run_eval() -> bool:
                     """Evaluates the stage's splits at this env step, once; whether that evaluation is
                     complete (False when Ctrl-C stopped it)."""
@@ -548,12 +548,12 @@ class Trainer:
             bar.close()
 
     # ------------------------------------------------------------------ env groups
-    def _start_groups(self, stage: str) -> list["EnvGroup"]:
+    def _start_groups(self, stage: str, scfg: TrainConfig) -> list["EnvGroup"]:
         """The stage's training envs, reset, their first step on its way. (One group of envs: two
         groups stepping in turn, so that one steps while the learner works on the other's step,
         ran no faster here, 254 against 264 env steps/s: the learner's acting and feature passes
         cost per call, and there were twice as many calls; docs/speed.md.)"""
-        envs = make_envs(stage_config(self.cfg, stage), stage)
+        envs = make_envs(scfg, stage)  # with the stage's own wrappers' settings (stage_config)
         obs, info = envs.reset(seed=int(self.rng.integers(2**31 - 1)))
         if not all(str(text).strip() for text in obs["instruction"]):
             raise RuntimeError(f"the vector env returned a blank instruction: {obs['instruction']!r}")
