@@ -9,7 +9,8 @@ Each model trains in its own ``scripts/train.py`` process as ``runs/<prefix>_<mo
 ``--curriculum pickup,place_slice`` and the same budgets, seed and extra ``--train-arg`` s, so
 the rows differ only in ``--model``. Every row trains from the reward alone: train.py's pickup
 stage without its supervised grounding term (``--pickup-settings`` with ``grounding_loss`` left
-out), which only the models with cross-modal attention could take. A rerun of the same command continues where it stopped:
+out), which only the models with cross-modal attention could take; a resumed run keeps the
+settings it began with. A rerun of the same command continues where it stopped:
 a run with a checkpoint is resumed (a finished one trains no further), and an evaluation is
 reused while its checkpoint's counters and the evaluation settings are unchanged. Ctrl-C stops the training in
 progress with a save. Each final checkpoint is evaluated by ``scripts/evaluate.py`` (greedy,
@@ -108,11 +109,13 @@ def train_command(args, model: str, seed: int | None = None, prefix: str | None 
     seed = args.seed if seed is None else seed
     prefix = args.prefix if prefix is None else prefix
     run_dir = Path(args.runs_dir) / f"{prefix}_{model}"
+    resuming = (run_dir / "checkpoint.pt").exists()
+    own = [] if resuming else reward_only(args.train_arg)  # a resumed run keeps the settings it began with
     cmd = [sys.executable, str(ROOT / "scripts" / "train.py"), "--run-name", run_dir.name,
            "--runs-dir", str(args.runs_dir), "--model", model, "--curriculum", "pickup,place_slice",
            "--pickup-steps", str(args.pickup_steps), "--place-slice-steps", str(args.place_slice_steps),
-           "--seed", str(seed), *extra, *args.train_arg]
-    if (run_dir / "checkpoint.pt").exists():
+           "--seed", str(seed), *extra, *own, *args.train_arg]
+    if resuming:
         cmd.append("--resume")
     return cmd
 
@@ -708,7 +711,7 @@ def main(argv=None) -> int:
     if "averaged" in weights and not averaging(args.train_arg):
         ap.error("--weights averaged needs runs that keep an average: add --train-arg=--average-horizon=N (N >= 4)")
 
-    implicit = reward_only(args.train_arg)  # given besides the --train-arg s (which win); under Ray, also no progress bar in
+    implicit = []  # what a run under Ray is given besides the --train-arg s (which win): no progress bar in
     if args.ray is not None:  # the logs, and the GPU Ray gives it (CUDA_VISIBLE_DEVICES) when it asks for one
         if _last_given(args.train_arg, "progress") is None:
             implicit += ["--progress", "false"]

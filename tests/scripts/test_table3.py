@@ -229,6 +229,13 @@ def test_every_table3_row_trains_from_the_reward_alone(tmp_path):
     own = table3(*steps, "--train-arg=--pickup-settings=replay_ratio=0.25", runs=tmp_path)
     assert own.returncode == 0 and all(line.count("--pickup-settings") == 1 for line in own.stdout.strip().splitlines())
     assert "--pickup-settings=replay_ratio=0.25" in own.stdout
+    # a run that has a checkpoint resumes with the settings it began with: nothing added
+    (tmp_path / "t_rnn").mkdir()
+    (tmp_path / "t_rnn" / "checkpoint.pt").write_bytes(b"")
+    lines = table3(*steps, runs=tmp_path).stdout.strip().splitlines()
+    rnn = [line for line in lines if "--model rnn" in line]
+    assert len(lines) == 5 and len(rnn) == 1 and rnn[0].endswith("--resume") and "--pickup-settings" not in rnn[0]
+    assert all("--pickup-settings=replay_ratio=0.125" in line for line in lines if line not in rnn)
     # what train.py then trains for (c), parsed as it parses it
     from agent import config
 
