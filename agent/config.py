@@ -192,8 +192,7 @@ def preset(mode: str, **overrides) -> TrainConfig:
 
 def without_grounding(settings: str) -> str:
     """A stage's settings string with its ``grounding_loss`` pair left out."""
-    return ",".join(item.strip() for item in settings.split(",")
-                    if item.strip() and item.partition("=")[0].strip().replace("-", "_") != "grounding_loss")
+    return ",".join(item for item, key, _, _ in _settings_items(settings) if key != "grounding_loss")
 
 
 def for_model(cfg: TrainConfig, given: set[str] = frozenset()) -> tuple[TrainConfig, str]:
@@ -274,6 +273,15 @@ def resumed_config(cfg: TrainConfig, saved: dict, given: set[str] = frozenset())
     return dataclasses.replace(cfg, **saved, resume=True)
 
 
+def _settings_items(text: str):
+    """A stage's settings string, read as ``(item, key, '=', value)`` per non-empty comma-separated
+    item, stripped, with the key's dashes read as underscores (``sep`` is '' where there is no '=')."""
+    for item in str(text).split(","):
+        if item.strip():
+            key, sep, value = (part.strip() for part in item.partition("="))
+            yield item.strip(), key.replace("-", "_"), sep, value
+
+
 # The settings a stage can train with otherwise (--pickup-settings, --place-slice-settings).
 STAGE_SETTINGS = ("replay_ratio", "grounding_loss", "landmark_swap", "name_swap", "task_swap", "word_dropout")
 
@@ -283,14 +291,10 @@ def stage_settings(cfg: TrainConfig, stage: str) -> dict[str, float]:
     flag = f"--{stage.replace('_', '-')}-settings"
     text = getattr(cfg, f"{stage}_settings")
     out: dict[str, float] = {}
-    for item in str(text).split(","):
-        if not item.strip():
-            continue
-        key, sep, value = (part.strip() for part in item.partition("="))
-        key = key.replace("-", "_")
+    for item, key, sep, value in _settings_items(text):
         if not sep or key not in STAGE_SETTINGS:
             raise SystemExit(f"{flag} takes key=value pairs separated by commas, with keys from "
-                             f"{', '.join(STAGE_SETTINGS)}; got {item.strip()!r} in {text!r}")
+                             f"{', '.join(STAGE_SETTINGS)}; got {item!r} in {text!r}")
         if key in out:
             raise SystemExit(f"{flag} sets {key} twice in {text!r}")
         try:
