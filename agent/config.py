@@ -133,7 +133,7 @@ class TrainConfig:
     grounding_loss: float = 0.0
     """weight of a supervised term in each update beside the TD loss: cross-entropy of the cross-modal attention's object logits against the object of each subgoal of the sampled instructions' tasks, which the training episodes know (DoubleDQN.grounding_loss; models ours and full; 0: off, the paper's reward-only setting). Training descriptions only, never a held-out one or an unseen task type"""
     pickup_settings: str = "grounding_loss=1.0,replay_ratio=0.125"
-    """settings the pickup stage trains with instead of the run's, as key=value pairs separated by commas; keys: replay_ratio, grounding_loss, landmark_swap, name_swap, task_swap, word_dropout ('': the run's settings). The default's grounding term is left out for a model without cross-modal attention (rnn, gated_attention, no_cross_modal) unless this is given"""
+    """settings the pickup stage trains with instead of the run's, as key=value pairs separated by commas; keys: replay_ratio, batch_size, grounding_loss, landmark_swap, name_swap, task_swap, word_dropout ('': the run's settings). The default's grounding term is left out for a model without cross-modal attention (rnn, gated_attention, no_cross_modal) unless this is given"""
     place_slice_settings: str = ""
     """the same for the place/slice stage, e.g. grounding_loss=0 ('': the run's settings)"""
     reset_replay_each_stage: bool = False
@@ -283,10 +283,12 @@ def _settings_items(text: str):
 
 
 # The settings a stage can train with otherwise (--pickup-settings, --place-slice-settings).
-STAGE_SETTINGS = ("replay_ratio", "grounding_loss", "landmark_swap", "name_swap", "task_swap", "word_dropout")
+STAGE_SETTINGS = ("replay_ratio", "batch_size", "grounding_loss", "landmark_swap", "name_swap", "task_swap", "word_dropout")
+# Of those, the ones that take a whole number.
+INTEGER_STAGE_SETTINGS = ("batch_size",)
 
 
-def stage_settings(cfg: TrainConfig, stage: str) -> dict[str, float]:
+def stage_settings(cfg: TrainConfig, stage: str) -> dict[str, float | int]:
     """What ``--<stage>-settings`` sets, parsed; SystemExit naming the flag and what it accepts."""
     flag = f"--{stage.replace('_', '-')}-settings"
     text = getattr(cfg, f"{stage}_settings")
@@ -298,9 +300,10 @@ def stage_settings(cfg: TrainConfig, stage: str) -> dict[str, float]:
         if key in out:
             raise SystemExit(f"{flag} sets {key} twice in {text!r}")
         try:
-            out[key] = float(value)
+            out[key] = int(value) if key in INTEGER_STAGE_SETTINGS else float(value)
         except ValueError:
-            raise SystemExit(f"{flag}: {key} takes a number, got {value!r} in {text!r}") from None
+            kind = "a whole number" if key in INTEGER_STAGE_SETTINGS else "a number"
+            raise SystemExit(f"{flag}: {key} takes {kind}, got {value!r} in {text!r}") from None
     return out
 
 

@@ -469,7 +469,7 @@ class Trainer:
                     c["updates_due"] -= n_updates
                     for _ in range(n_updates):
                         with prof.section("sample"):
-                            sample = rb.sample(cfg.batch_size, self.rng)
+                            sample = rb.sample(scfg.batch_size, self.rng)
                             word_dropout(sample, scfg.word_dropout, self.rng, unk=self.language.UNK,
                                          pad=self.language.PAD)
                             batch = batch_to_torch(sample, device)
@@ -478,7 +478,7 @@ class Trainer:
                                 last_losses = learner.update(batch)
                             else:
                                 last_losses = background.submit(batch) or last_losses
-                        self.samples += cfg.batch_size
+                        self.samples += scfg.batch_size
                     bar.update(n_real)
                     prof.tick(c["env_steps"], learner.updates, self.samples)
 
@@ -492,7 +492,7 @@ class Trainer:
                         logger.scalar("charts/epsilon", epsilon, step)
                         logger.scalar("charts/sps", sps, step)
                         logger.scalar("charts/updates_per_second", ups, step)
-                        logger.scalar("charts/samples_per_second", ups * cfg.batch_size, step)
+                        logger.scalar("charts/samples_per_second", ups * scfg.batch_size, step)
                         logger.scalar("charts/stage", c["stage"], step)
                         t_now, since = time.perf_counter(), shares_from
                         for name, total in prof.totals.items():

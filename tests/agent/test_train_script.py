@@ -451,9 +451,12 @@ def test_landmark_swap_wraps_the_pickup_envs_and_reaches_their_episodes():
     (["--task-swap", "-0.1"], "--task-swap must be a probability in [0, 1], got -0.1"),
     (["--landmark-swap", "1.5"], "--landmark-swap must be a probability in [0, 1], got 1.5"),
     (["--mod", "rnn"], "unrecognized arguments: --mod rnn"),  # no abbreviations: not read as --model
-    (["--pickup-settings", "batch_size=64"],
-     "--pickup-settings takes key=value pairs separated by commas, with keys from replay_ratio, grounding_loss, "
-     "landmark_swap, name_swap, task_swap, word_dropout; got 'batch_size=64'"),
+    (["--pickup-settings", "learning_rate=0.1"],
+     "--pickup-settings takes key=value pairs separated by commas, with keys from replay_ratio, batch_size, "
+     "grounding_loss, landmark_swap, name_swap, task_swap, word_dropout; got 'learning_rate=0.1'"),
+    (["--place-slice-settings", "batch_size=1.5"], "--place-slice-settings: batch_size takes a whole number, got '1.5'"),
+    (["--place-slice-settings", "batch_size=0"],
+     "--place-slice-settings 'batch_size=0': --batch-size must be an integer >= 1, got 0"),
     (["--pickup-settings", "grounding_loss=1,grounding_loss=2"], "--pickup-settings sets grounding_loss twice"),
     (["--place-slice-settings", "replay_ratio=fast"], "--place-slice-settings: replay_ratio takes a number, got 'fast'"),
     (["--place-slice-settings", "landmark_swap=2"],

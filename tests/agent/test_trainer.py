@@ -179,12 +179,14 @@ def test_a_run_with_the_grounding_loss_labels_each_instruction_with_its_tasks_su
 
 def test_a_stage_trains_with_its_own_settings_and_the_next_with_the_runs(tmp_path):
     """--pickup-settings: the pickup stage updates with the grounding term at its own replay ratio,
-    the place/slice stage after it without the term at the run's; a resumed run keeps both."""
+    the place/slice stage after it without the term at the run's replay ratio and with the batch
+    size its --place-slice-settings gives; a resumed run keeps both."""
     import csv
 
     cfg = preset("frozen", run_name="staged", runs_dir=str(tmp_path), curriculum="pickup,place_slice",
                  pickup_steps=150, place_slice_steps=250, encoder="small", grounding_loss=0.0,
-                 pickup_settings="grounding_loss=1.0, replay_ratio=1.0", **{**TINY, "max_steps": 10, "replay_ratio": 0.125})
+                 pickup_settings="grounding_loss=1.0, replay_ratio=1.0", place_slice_settings="batch_size=24",
+                 **{**TINY, "max_steps": 10, "replay_ratio": 0.125})
     trainer = Trainer(cfg, log=_quiet)
     pickup = trainer.train(max_env_steps=150)  # the pickup stage, to its end
     # a step of the 2 envs counts 1 or 2 env steps (an autoreset row is not one), so the stage may end at 151
@@ -192,6 +194,7 @@ def test_a_stage_trains_with_its_own_settings_and_the_next_with_the_runs(tmp_pat
     # one update per env step once the replay holds 60 transitions (its autoreset rows fill it a
     # little sooner than env steps count): about (150 - 60) * 1.0, against 11 at the run's 0.125
     assert 85 <= pickup["updates"] <= 100, pickup
+    assert pickup["samples"] == pickup["updates"] * 16  # the run's batch size
     trainer.close()
     again = Trainer(dataclasses.replace(TrainConfig(), run_name="staged", runs_dir=str(tmp_path), resume=True),
                     given={"run_name", "runs_dir", "resume"}, log=_quiet)
@@ -200,6 +203,7 @@ def test_a_stage_trains_with_its_own_settings_and_the_next_with_the_runs(tmp_pat
     again.close()
     assert last["finished"] and again.learner.grounding_weight == 0.0
     assert abs((last["updates"] - pickup["updates"]) - 250 * 0.125) <= 2, (pickup, last)  # the run's ratio
+    assert last["samples"] - pickup["samples"] == (last["updates"] - pickup["updates"]) * 24  # the stage's batch
     with open(tmp_path / "staged" / "metrics.csv") as f:
         steps = [int(r["step"]) for r in csv.DictReader(f) if r["tag"] == "losses/grounding_loss"]
     assert steps and max(steps) <= pickup["env_steps"]  # the term only in the pickup stage
