@@ -97,9 +97,9 @@ class TrainConfig:
     n_step: int = 3
     """n-step returns (1: the plain Double-DQN target)"""
     batch_size: int = 256
-    """transitions per gradient update"""
+    """transitions per gradient update (a stage's --pickup-settings / --place-slice-settings may set its own)"""
     replay_ratio: float = 0.0625
-    """gradient updates per env step (0.0625: one update of --batch-size every 16 env steps)"""
+    """gradient updates per env step (0.0625: one update of --batch-size every 16 env steps; a stage's settings may set its own)"""
     learning_starts: int = 10_000
     """transitions in the replay buffer before updates start"""
     target_update_period: int = 500
@@ -135,7 +135,7 @@ class TrainConfig:
     pickup_settings: str = "grounding_loss=1.0,replay_ratio=0.125"
     """settings the pickup stage trains with instead of the run's, as key=value pairs separated by commas; keys: replay_ratio, batch_size, grounding_loss, landmark_swap, name_swap, task_swap, word_dropout ('': the run's settings). The default's grounding term is left out for a model without cross-modal attention (rnn, gated_attention, no_cross_modal) unless this is given"""
     place_slice_settings: str = ""
-    """the same for the place/slice stage, e.g. grounding_loss=0 ('': the run's settings)"""
+    """the same for the place/slice stage, e.g. batch_size=1024,replay_ratio=0.03125 ('': the run's settings)"""
     reset_replay_each_stage: bool = False
     """empty the replay buffer when a new stage starts (default: keep the earlier stage's data)"""
 
@@ -167,7 +167,8 @@ MODE_PRESETS: dict[str, dict] = {
                    "buffer_size": 100_000, "batch_size": 32, "replay_ratio": 0.25, "target_update_period": 1000,
                    "average_horizon": 2000, "eval_every": 50_000,
                    "eval_splits_place_slice": "unseen_desc,obj_obj,task_obj", "task_swap": 0.0,
-                   "background_update": False, "landmark_swap": 0.0, "pickup_settings": ""},
+                   "background_update": False, "landmark_swap": 0.0, "pickup_settings": "",
+                   "place_slice_settings": ""},
 }
 
 # Settings added since older checkpoints were written, with the value that trains as those runs did

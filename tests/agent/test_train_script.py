@@ -296,17 +296,18 @@ def test_same_command_repeats_itself_across_the_stage_switch(tmp_path, mode):
 
 def test_the_default_pickup_stage_has_the_grounding_term_and_models_without_cross_modal_attention_train_without_it(capsys):
     """The default: the pickup stage at replay ratio 0.125 with the grounding term, landmark swaps,
-    the place/slice stage at the run's 0.0625 without it; --mode end_to_end is the paper's (neither).
+    the place/slice stage at the run's batch 256 and 0.0625 without it; --mode end_to_end is the paper's (neither).
     A model without cross-modal attention trains the default without the term, and says so; the term
     asked for on such a model is refused."""
     cfg, given = config.parse_args([])
     assert cfg.landmark_swap == 0.5 and config.check_config(cfg) == ["pickup", "place_slice"]
     pickup, place = config.stage_config(cfg, "pickup"), config.stage_config(cfg, "place_slice")
     assert (pickup.grounding_loss, pickup.replay_ratio) == (1.0, 0.125)
-    assert (place.grounding_loss, place.replay_ratio) == (0.0, 0.0625)
+    assert (pickup.batch_size, place.grounding_loss, place.replay_ratio, place.batch_size) == (256, 0.0, 0.0625, 256)
     assert capsys.readouterr().err == ""
     e2e, _ = config.parse_args(["--mode", "end_to_end"])
-    assert e2e.landmark_swap == 0.0 and config.stage_settings(e2e, "pickup") == {} and e2e.grounding_loss == 0.0
+    assert e2e.landmark_swap == 0.0 and e2e.grounding_loss == 0.0
+    assert config.stage_settings(e2e, "pickup") == config.stage_settings(e2e, "place_slice") == {}
     for model in ("rnn", "gated_attention", "no_cross_modal"):
         cfg, _ = config.parse_args(["--model", model])
         assert config.stage_settings(cfg, "pickup") == {"replay_ratio": 0.125}, model
