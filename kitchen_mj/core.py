@@ -59,7 +59,15 @@ class KitchenCore:
     episode; steps the sim; pays the reward; ends on success or at `max_steps`."""
 
     def __init__(self, split: str = "train", task: str | None = None, tasks=None, max_steps: int = 100,
-                 rewards: RewardConfig = RewardConfig(), frame_cache: int = 4096, width: int = 84, height: int = 84):
+                 rewards: RewardConfig = RewardConfig(), frame_cache: int = 4096, width: int = 84, height: int = 84,
+                 sim: KitchenSim | None = None):
+        """``sim``: a KitchenSim to run on instead of a new one (then ``frame_cache``, ``width`` and
+        ``height`` are the sim's own). The caller keeps it and closes it; ``close()`` leaves it open.
+        Every reset restores the canonical kitchen, so one sim serves any number of cores in turn
+        (an evaluation over every task type builds one renderer instead of one per type); cores
+        that share a sim must not be stepped interleaved."""
+        if sim is not None and not isinstance(sim, KitchenSim):
+            raise TypeError(f"sim must be a KitchenSim or None; got {type(sim).__name__}")
         if task is not None:
             tasks = [task]
         self.split = split
@@ -69,7 +77,8 @@ class KitchenCore:
             raise ValueError(f"max_steps must be a positive integer; got {max_steps!r}")
         self.max_steps = int(max_steps)
         self.rewards = rewards
-        self.sim = KitchenSim(width=width, height=height, frame_cache=frame_cache)
+        self._owns_sim = sim is None
+        self.sim = KitchenSim(width=width, height=height, frame_cache=frame_cache) if sim is None else sim
         self.task: tasks_mod.TaskType | None = None
         self.instruction = ""
         self.steps = 0
@@ -185,4 +194,5 @@ class KitchenCore:
         return core, [core.step(a) for a in rec["actions"]]
 
     def close(self):
-        self.sim.close()
+        if self._owns_sim:
+            self.sim.close()

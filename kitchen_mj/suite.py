@@ -12,6 +12,7 @@ from dm_env import specs
 
 from kitchen_mj import tasks as tasks_mod
 from kitchen_mj.core import MAX_SUBGOALS, KitchenCore, RewardConfig
+from kitchen_mj.sim import KitchenSim
 from kitchen_mj.world import MAX_VISIBLE, NUM_ACTIONS, NUM_OBJECTS
 
 ALL_TASKS: tuple[str, ...] = tuple(t.name for t in tasks_mod.TASKS)
@@ -21,15 +22,19 @@ DEFAULT_SPLIT = {"pickup": "train", "seen": "train", "obj_obj": "obj_obj", "task
 
 def load(task: str, split: str | None = None, seed: int | None = None, max_steps: int = 100,
          rewards: RewardConfig = RewardConfig(), frame_cache: int = 4096,
-         instruction: str | None = None) -> "KitchenDmEnv":
+         instruction: str | None = None, sim: KitchenSim | None = None) -> "KitchenDmEnv":
     """One task type, with descriptions of `split` (default: "train" for trained types, the
     type's own held-out split for unseen types), or every episode described by `instruction`
-    (any text: a user's own description of the task)."""
+    (any text: a user's own description of the task). `sim`: a KitchenSim to run on, kept and
+    closed by the caller (``KitchenCore``'s ``sim``): envs of many task types, loaded one after
+    another over one sim, give the episodes that fresh envs give, without building a renderer
+    each."""
     t = tasks_mod.get_task(task)
     split = DEFAULT_SPLIT[t.tag] if split is None else split
     if instruction is not None and not isinstance(instruction, str):
         raise TypeError(f"instruction must be a str or None; got {type(instruction).__name__}")
-    core = KitchenCore(split=split, task=t.name, max_steps=max_steps, rewards=rewards, frame_cache=frame_cache)
+    core = KitchenCore(split=split, task=t.name, max_steps=max_steps, rewards=rewards, frame_cache=frame_cache,
+                       sim=sim)
     return KitchenDmEnv(core, seed, instruction=instruction)
 
 

@@ -56,6 +56,7 @@ import numpy as np  # noqa: E402
 
 from kitchen_mj import NUM_NAV, suite, tasks as tasks_mod  # noqa: E402
 from kitchen_mj.expert import Expert  # noqa: E402
+from kitchen_mj.sim import KitchenSim  # noqa: E402
 
 # (column, split of descriptions, task tag)
 COLUMNS = (
@@ -101,15 +102,17 @@ def run_episode(env, act, trace: dict | None = None) -> tuple[str, int]:
 
 
 def success_rate(make_act, split: str, tag: str, episodes: int, seed: int,
-                 max_steps: int) -> tuple[float, list, dict, dict]:
+                 max_steps: int, sim=None) -> tuple[float, list, dict, dict]:
     """Mean success over the tag's task types (``episodes`` each), per-task success, the outcome
     counts of all its episodes, and per task type the traces of its failed episodes (``run_episode``'s
-    ``trace``: how many subgoals were done, and which interactions took effect)."""
+    ``trace``: how many subgoals were done, and which interactions took effect). ``sim``: one
+    KitchenSim that every task type's env runs on (``suite.load``'s ``sim``; the same episodes as
+    an env of its own each, without building a renderer per task type)."""
     per_task, outcomes, failed = [], dict.fromkeys(OUTCOMES, 0), {}
     for t in tasks_mod.TASKS:
         if t.tag != tag:
             continue
-        env = suite.load(t.name, split=split, seed=seed, max_steps=max_steps)
+        env = suite.load(t.name, split=split, seed=seed, max_steps=max_steps, sim=sim)
         act, reset = make_act(env)
         wins = 0
         for _ in range(episodes):
@@ -298,12 +301,12 @@ def read_instructions(path: str) -> list[dict]:
     return lines
 
 
-def instruction_rates(make_act, lines: list[dict], episodes: int, seed: int, max_steps: int) -> dict:
+def instruction_rates(make_act, lines: list[dict], episodes: int, seed: int, max_steps: int, sim=None) -> dict:
     """Success of each instruction line over ``episodes`` fixed-seed episodes (the same seed for
-    every line), and the means per task type and per split (task tag)."""
+    every line), and the means per task type and per split (task tag); ``sim`` as in ``success_rate``."""
     out = []
     for item in lines:
-        env = suite.load(item["task"], seed=seed, max_steps=max_steps, instruction=item["instruction"])
+        env = suite.load(item["task"], seed=seed, max_steps=max_steps, instruction=item["instruction"], sim=sim)
         act, reset = make_act(env)
         outcomes = dict.fromkeys(OUTCOMES, 0)
         for _ in range(episodes):
@@ -414,6 +417,7 @@ def main(argv=None):
     ctrl_c_interrupts()
     results = {}
     t0 = time.time()
+    sim = KitchenSim()  # one renderer for every row, column and task type (each reset restores the kitchen)
     try:
         for kind, ckpt, w in rows:
             try:
@@ -423,12 +427,12 @@ def main(argv=None):
             except (ValueError, CheckpointError) as e:  # e.g. --weights averaged for a run that kept no average
                 ap.error(str(e))
             if lines is not None:
-                results[label] = instruction_rates(make, lines, args.episodes, args.seed, args.max_steps)
+                results[label] = instruction_rates(make, lines, args.episodes, args.seed, args.max_steps, sim)
                 continue
             results[label] = {}
             for col, split, tag in columns:
                 mean, per_task, outcomes, failed = success_rate(make, split, tag, args.episodes, args.seed,
-                                                                args.max_steps)
+                                                                args.max_steps, sim)
                 results[label][col] = {"success": mean, "per_task": dict(per_task), "outcomes": outcomes,
                                        "failed": failed}
                 print(f"  {label}: {col}: {mean:.2f}", file=sys.stderr, flush=True)
@@ -436,6 +440,8 @@ def main(argv=None):
         kept = f" ({args.json} is as it was)" if args.json else ""
         print(f"evaluate.py: interrupted; wrote nothing{kept}", file=sys.stderr)
         raise SystemExit(130) from None
+    finally:
+        sim.close()
     if lines is not None:
         print_instruction_results(results, lines, args, time.time() - t0)
         if args.json:

@@ -135,6 +135,44 @@ def test_same_seed_same_actions_identical(task):
             assert all(ix[k] == iy[k] for k in ix if k != "action_mask")
 
 
+def _expert_then_random(env, seed: int, steps: int):
+    """An expert episode (it moves, slices and switches things), then random valid actions."""
+    out, expert = [(env.reset(), None)], Expert(env.core)
+    expert.reset()
+    while not out[-1][0].last():
+        out.append((env.step(expert.act()), dict(env.last_info)))
+    return out + _run(env, seed, steps)
+
+
+def test_envs_loaded_in_turn_over_one_sim_give_the_episodes_of_fresh_envs():
+    # what scripts/evaluate.py does: one KitchenSim (one renderer) for every task type in turn,
+    # each env's episodes the same as those of an env of its own after what the others changed
+    from kitchen_mj.sim import KitchenSim
+
+    tasks = ["slice lettuce with butterknife", "place apple in pot", "pickup knife", "place apple in pot"]
+    shared = KitchenSim()
+    try:
+        for k, task in enumerate(tasks):
+            own, over_shared = suite.load(task, seed=7 + k), suite.load(task, seed=7 + k, sim=shared)
+            try:
+                a, b = _expert_then_random(own, k, 40), _expert_then_random(over_shared, k, 40)
+            finally:
+                own.close()
+                over_shared.close()  # leaves the shared sim open: its caller closes it
+            assert over_shared.core.sim is shared and len(a) == len(b)
+            assert any(i is not None and i["success"] for _, i in a)  # the expert did the task
+            for (ta, ia), (tb, ib) in zip(a, b):
+                _same_timestep(ta, tb)
+                if ia is not None:
+                    assert np.array_equal(ia["action_mask"], ib["action_mask"])
+                    assert all(np.array_equal(ia[k], ib[k]) for k in ia if k != "action_mask")
+        assert shared.frame().rgb.shape == (84, 84, 3)  # still open after every env's close()
+    finally:
+        shared.close()
+    with pytest.raises(TypeError, match="sim must be a KitchenSim or None; got str"):
+        suite.load("pickup knife", sim="a sim")
+
+
 def test_start_varies_with_seed():
     starts = set()
     for seed in range(6):

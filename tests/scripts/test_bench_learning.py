@@ -81,9 +81,9 @@ def test_the_full_curriculum_is_evaluated_in_every_column(tmp_path):
 
 
 def test_the_time_limit_stops_the_training_with_a_save(tmp_path):
-    r, report = _bench_report(tmp_path, "t", ["--minutes", "1", "--pickup-steps", "1000000"])
+    r, report = _bench_report(tmp_path, "t", ["--minutes", "0.5", "--pickup-steps", "1000000"])
     _check_report(report, "time limit")
-    assert report["env_steps"] < 1_000_000 and report["wall_s"] >= 60
+    assert report["env_steps"] < 1_000_000 and report["wall_s"] >= 30
     assert "Ctrl-C: saving a checkpoint" in r.stderr
 
 
