@@ -165,7 +165,7 @@ def test_envs_loaded_in_turn_over_one_sim_give_the_episodes_of_fresh_envs():
                 _same_timestep(ta, tb)
                 if ia is not None:
                     assert np.array_equal(ia["action_mask"], ib["action_mask"])
-                    assert all(np.array_equal(ia[k], ib[k]) for k in ia if k != "action_mask")
+                    assert all(np.array_equal(ia[key], ib[key]) for key in ia if key != "action_mask")
         assert shared.frame().rgb.shape == (84, 84, 3)  # still open after every env's close()
     finally:
         shared.close()
