@@ -84,7 +84,7 @@ def library() -> ctypes.CDLL | None:
                 fwd = getattr(lib, f"gru_forward_{suffix}")
                 fwd.argtypes = [i, i, i, i, p, p, p, p, p, i, p]
                 bwd = getattr(lib, f"gru_backward_{suffix}")
-                bwd.argtypes = [i, i, i, i, p, p, p, p, p, p, p, p]
+                bwd.argtypes = [i, i, i, i, p, p, p, p, p, p, p]
                 fwd.restype = bwd.restype = i
         except (OSError, RuntimeError, subprocess.SubprocessError) as exc:
             warnings.warn(f"agent.cgru: the compiled GRU kernel is unavailable ({exc}); "
@@ -137,17 +137,18 @@ def forward(lib: ctypes.CDLL, gi: torch.Tensor, w_hh: torch.Tensor, b_hh: torch.
 def backward(lib: ctypes.CDLL, grad_out: torch.Tensor, out: torch.Tensor, gates: torch.Tensor,
              w_hh: torch.Tensor, lengths: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Gradients of the first K = len(gates) stacks: d gi (K, B, L, 3D), d W_hh (K, 3D, D), d b_hh (K, 3D)
-    (``lengths`` as ``forward`` had them)."""
+    (``lengths`` as ``forward`` had them). The kernel gives d gi and the gradient of every step's
+    W_hh h_{t-1} + b_hh; the weight's and the bias's are their sums over the steps, one product here."""
     k, b, length, four_d = gates.shape
     d = four_d // 4
     grad_out, out, w_hh = grad_out[:k].contiguous(), out[:k].contiguous(), w_hh[:k].contiguous()
     dgi = out.new_empty(k, b, length, 3 * d)
-    dw = out.new_empty(k, 3 * d, d)
-    db = out.new_empty(k, 3 * d)
+    dgh = out.new_empty(k, b, length, 3 * d)
     lengths = _lengths(lengths, b, length)
     rc = getattr(lib, f"gru_backward_{_SUFFIX[out.dtype]}")(
-        k, b, length, d, _ptr(grad_out), _ptr(out), _ptr(gates), _ptr(w_hh), _ptr(dgi), _ptr(dw), _ptr(db),
-        _ptr(lengths))
+        k, b, length, d, _ptr(grad_out), _ptr(out), _ptr(gates), _ptr(w_hh), _ptr(dgi), _ptr(dgh), _ptr(lengths))
     if rc:
         raise MemoryError("agent/gru_kernel.c: gru_backward could not allocate its work space")
-    return dgi, dw, db
+    h_prev = torch.cat([out.new_zeros(k, b, 1, d), out[:, :, :-1]], dim=2)  # the state each step starts from
+    dw = torch.bmm(dgh.reshape(k, b * length, 3 * d).transpose(1, 2), h_prev.reshape(k, b * length, d))
+    return dgi, dw, dgh.sum(dim=(1, 2))

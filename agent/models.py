@@ -34,7 +34,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from .encoders import ENCODERS, ConvEncoder, build_encoder
-from .rnn import gru_recurrence
+from .rnn import gru_recurrence_tokens
 
 _GRU_PARAMS = ("weight_ih_l0", "weight_hh_l0", "bias_ih_l0", "bias_hh_l0")
 
@@ -161,8 +161,8 @@ class InstructionEncoder(nn.Module):
     instruction. The final state is then the sum of the forward state at the last token
     and the backward state at the first.
 
-    On a CPU the GRUs run through ``agent.rnn.gru_recurrence`` (both directions in one stacked
-    recurrence, a hand-written backward pass; ``scripts/bench_update.py`` times an update with
+    On a CPU the GRUs run through ``agent.rnn.gru_recurrence_tokens`` (both directions in one stacked
+    recurrence, a hand-written backward pass, the input projection once per vocabulary word; ``scripts/bench_update.py`` times an update with
     each) with the ``nn.GRU`` modules' own parameters;
     elsewhere, or with ``use_recurrence = False``, through ``nn.GRU``. Both compute the same
     function (``tests/agent/test_rnn.py``).
@@ -183,7 +183,7 @@ class InstructionEncoder(nn.Module):
 def encode_instructions(encoders: list[InstructionEncoder], tokens: torch.Tensor) -> list[TextEncoding]:
     """Encode one instruction batch with several ``InstructionEncoder`` s of the same shape (e.g.
     the online and the target net's), one ``TextEncoding`` each. On a CPU all their GRUs run as
-    one stacked ``gru_recurrence``, so the per-step cost of the recurrence is paid once."""
+    one stacked ``gru_recurrence_tokens``, so the per-step cost of the recurrence is paid once."""
     bidirectional = {e.gru_backward is not None for e in encoders}
     if len(bidirectional) != 1:
         raise ValueError("encode_instructions needs encoders that are all uni- or all bidirectional")
@@ -192,7 +192,6 @@ def encode_instructions(encoders: list[InstructionEncoder], tokens: torch.Tensor
     lengths = (tokens != 0).sum(dim=1).clamp_(min=1)
     lmax = int(lengths.max())
     tokens = tokens[:, :lmax]
-    embeds = [enc.embedding(tokens) for enc in encoders]
     pos = torch.arange(lmax, device=tokens.device)[None, :]
     valid = pos < lengths[:, None]
     rows = torch.arange(tokens.shape[0], device=tokens.device)
@@ -200,18 +199,21 @@ def encode_instructions(encoders: list[InstructionEncoder], tokens: torch.Tensor
     if bidirectional:
         # position i of the reversed row holds token len-1-i; padding stays at the end
         rev = torch.where(valid, lengths[:, None] - 1 - pos, pos)
-        idx = rev[:, :, None].expand_as(embeds[0])
+        idx = rev[:, :, None].expand(-1, -1, encoders[0].embedding.embedding_dim)
     per_dir = 2 if bidirectional else 1
     if all(enc.use_recurrence for enc in encoders) and tokens.device.type == "cpu":
         grus = [g for enc in encoders for g in ([enc.gru, enc.gru_backward] if bidirectional else [enc.gru])]
-        xs = [x for e in embeds for x in ([e, torch.gather(e, 1, idx)] if bidirectional else [e])]
+        table = torch.stack([enc.embedding.weight for enc in encoders for _ in range(per_dir)])
+        ids = [tokens, torch.gather(tokens, 1, rev)] if bidirectional else [tokens]
         w = [torch.stack([getattr(g, name) for g in grus]) for name in _GRU_PARAMS]
         # differentiate up to the last encoder whose weights train (a target net's need no gradient)
         trains = [any(p.requires_grad for p in enc.parameters()) for enc in encoders]
         upto = max((i + 1 for i, t in enumerate(trains) if t), default=len(encoders))
-        hs = gru_recurrence(torch.stack(xs), *w, grad_stacks=per_dir * upto, lengths=lengths).unbind(0)
+        hs = gru_recurrence_tokens(table, torch.stack(ids * len(encoders)), *w, grad_stacks=per_dir * upto,
+                                   lengths=lengths).unbind(0)
         states = [(hs[per_dir * i], hs[per_dir * i + 1] if bidirectional else None) for i in range(len(encoders))]
     else:  # (the states past each row's end are zeros, as the recurrence returns them)
+        embeds = [enc.embedding(tokens) for enc in encoders]
         inside = valid[..., None].to(embeds[0].dtype)
         states = [(enc.gru(e)[0] * inside,
                    enc.gru_backward(torch.gather(e, 1, idx))[0] * inside if bidirectional else None)

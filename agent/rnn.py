@@ -167,16 +167,45 @@ def gru_recurrence(x: torch.Tensor, w_ih: torch.Tensor, w_hh: torch.Tensor,
         (S, B, L, D) hidden states at every step.
     """
     s, b, length, e = x.shape
+    gi = torch.baddbmm(b_ih[:, None, :], x.reshape(s, b * length, e), w_ih.transpose(1, 2))
+    return _recurrence(gi.reshape(s, b, length, -1), x, w_ih, w_hh, b_ih, b_hh, grad_stacks, backend, lengths)
+
+
+def gru_recurrence_tokens(table: torch.Tensor, tokens: torch.Tensor, w_ih: torch.Tensor, w_hh: torch.Tensor,
+                          b_ih: torch.Tensor, b_hh: torch.Tensor, grad_stacks: int | None = None,
+                          backend: str | None = None, lengths: torch.Tensor | None = None) -> torch.Tensor:
+    """``gru_recurrence`` on embedded tokens, x[s, b, t] = table[s, tokens[s, b, t]], without
+    building x: the input projection x W_ih^T + b_ih is a function of the token alone, so it is
+    computed once per vocabulary entry (V rows per stack) and looked up per token, where
+    ``gru_recurrence`` multiplies every token of the batch (B L rows per stack, a few thousand in
+    an update, against a vocabulary of a few dozen words).
+
+    ``table``: (S, V, E) each stack's embedding table, whose row 0 is the padding token's (zeros,
+    as ``nn.Embedding(padding_idx=0)`` keeps it: like there, it gets no gradient); ``tokens``:
+    (S, B, L) int64 ids; the rest as ``gru_recurrence``. Same outputs and gradients as
+    ``gru_recurrence(table[s][tokens[s]] for each s, ...)`` (``tests/agent/test_rnn.py``).
+    """
+    s, v, e = table.shape
+    proj = torch.baddbmm(b_ih[:, None, :], table[:, 1:], w_ih.transpose(1, 2))  # (S, V - 1, 3D)
+    proj = torch.cat([b_ih[:, None, :], proj], dim=1).reshape(s * v, -1)  # the padding row: b_ih alone
+    offset = torch.arange(s, device=tokens.device)[:, None, None] * v
+    gi = torch.nn.functional.embedding(tokens + offset, proj)  # (S, B, L, 3D)
+    return _recurrence(gi, table, w_ih, w_hh, b_ih, b_hh, grad_stacks, backend, lengths)
+
+
+def _recurrence(gi: torch.Tensor, x: torch.Tensor, w_ih: torch.Tensor, w_hh: torch.Tensor, b_ih: torch.Tensor,
+                b_hh: torch.Tensor, grad_stacks: int | None, backend: str | None,
+                lengths: torch.Tensor | None) -> torch.Tensor:
+    """The recurrence over input projections gi (S, B, L, 3D); x and the weights pick the backend."""
+    s, b, length, _ = gi.shape
     grad_stacks = s if grad_stacks is None else int(grad_stacks)
     if not 1 <= grad_stacks <= s:
         raise ValueError(f"grad_stacks must be between 1 and the {s} stacked GRUs, got {grad_stacks}")
     lib = _kernel(backend, x, w_ih, w_hh, b_ih, b_hh)
-    gi = torch.baddbmm(b_ih[:, None, :], x.reshape(s, b * length, e), w_ih.transpose(1, 2))
-    gi = gi.reshape(s, b, length, -1)
     if lib is not None:
         return _GRUKernel.apply(gi, w_hh, b_hh, grad_stacks, lib, lengths)
     hs = _GRURecurrence.apply(gi, w_hh, b_hh, grad_stacks)
     if lengths is None:
         return hs
-    inside = torch.arange(length, device=x.device)[None, :] < lengths.to(x.device)[:, None]  # (B, L)
+    inside = torch.arange(length, device=gi.device)[None, :] < lengths.to(gi.device)[:, None]  # (B, L)
     return hs * inside[None, :, :, None].to(hs.dtype)

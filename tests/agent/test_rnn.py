@@ -11,7 +11,7 @@ from torch import nn
 
 from agent import cgru
 from agent.models import InstructionEncoder
-from agent.rnn import gru_recurrence
+from agent.rnn import gru_recurrence, gru_recurrence_tokens
 
 PARAMS = ("weight_ih_l0", "weight_hh_l0", "bias_ih_l0", "bias_hh_l0")
 BACKENDS = ("c", "torch")
@@ -145,22 +145,61 @@ def test_grad_stacks_differentiates_the_leading_stacks_only(backend):
             gru_recurrence(x, *w, grad_stacks=bad)
 
 
-@pytest.mark.parametrize("hidden", [7, 32])
-def test_compiled_float32_kernel_matches_nn_gru(hidden):
+@pytest.mark.parametrize("hidden", [7, 32])  # 32: the kernel's vectorised copy
+@pytest.mark.parametrize("ragged", [False, True])
+def test_compiled_float32_kernel_matches_nn_gru(hidden, ragged):
     """In float32 the kernel uses its own vectorised exp; outputs and gradients stay within float32
-    rounding of nn.GRU's."""
+    rounding of nn.GRU's, also with rows of different lengths (each against nn.GRU on its own steps)."""
     torch.manual_seed(5)
     grus = [nn.GRU(hidden, hidden, batch_first=True) for _ in range(4)]
-    x = torch.randn(4, 32, 18, hidden, requires_grad=True) * 2
+    x = (torch.randn(4, 32, 18, hidden) * 2).requires_grad_()
     weights = torch.randn(4, 32, 18, hidden)
-    ref = torch.stack([g(x[i])[0] for i, g in enumerate(grus)])
+    lengths = torch.randint(1, 19, (32,)) if ragged else None
+    if ragged:
+        lengths[0] = 18
+        ref = torch.stack([torch.nn.utils.rnn.pad_sequence(
+            [g(x[i, b: b + 1, : int(n)])[0][0] for b, n in enumerate(lengths)], batch_first=True)
+            for i, g in enumerate(grus)])
+    else:
+        ref = torch.stack([g(x[i])[0] for i, g in enumerate(grus)])
     params = [x] + [p for g in grus for p in g.parameters()]
     ref_grads = torch.autograd.grad((ref * weights).sum(), params)
-    out = gru_recurrence(x, *[torch.stack([getattr(g, n) for g in grus]) for n in PARAMS], backend="c")
+    out = gru_recurrence(x, *[torch.stack([getattr(g, n) for g in grus]) for n in PARAMS], backend="c",
+                         lengths=lengths)
     grads = torch.autograd.grad((out * weights).sum(), params)
     torch.testing.assert_close(out, ref, rtol=1e-5, atol=2e-6)
     for g, r in zip(grads, ref_grads):
         torch.testing.assert_close(g, r, rtol=1e-4, atol=1e-4)
+
+
+def test_token_recurrence_equals_the_recurrence_on_embedded_tokens(backend):
+    """``gru_recurrence_tokens`` (the input projection once per vocabulary row) gives the outputs and
+    gradients of ``gru_recurrence`` on the looked-up embeddings, each stack with its own table and
+    tokens; the padding row (0) gets no gradient, even from a row that is all padding."""
+    torch.manual_seed(6)
+    s, b, length, v, e, d = 3, 5, 7, 11, 4, 6
+    table = torch.randn(s, v, e, dtype=torch.float64)
+    table[:, 0] = 0.0
+    table.requires_grad_()
+    tokens = torch.randint(1, v, (s, b, length))
+    lengths = torch.tensor([7, 3, 1, 5, 1])
+    tokens[:, torch.arange(length)[None, :] >= lengths[:, None]] = 0
+    tokens[:, 4] = 0  # an empty instruction: one step of padding (encode_instructions clamps lengths at 1)
+    w = [torch.randn(s, 3 * d, e, dtype=torch.float64, requires_grad=True),
+         torch.randn(s, 3 * d, d, dtype=torch.float64, requires_grad=True),
+         torch.randn(s, 3 * d, dtype=torch.float64, requires_grad=True),
+         torch.randn(s, 3 * d, dtype=torch.float64, requires_grad=True)]
+    weights = torch.randn(s, b, length, d, dtype=torch.float64)
+    out = gru_recurrence_tokens(table, tokens, *w, lengths=lengths)
+    grads = torch.autograd.grad((out * weights).sum(), [table, *w])
+    x = torch.stack([table[i][tokens[i]] for i in range(s)])
+    ref = gru_recurrence(x, *w, lengths=lengths)
+    ref_grads = torch.autograd.grad((ref * weights).sum(), [table, *w])
+    torch.testing.assert_close(out, ref, rtol=0, atol=1e-12)
+    assert torch.count_nonzero(grads[0][:, 0]) == 0 and torch.count_nonzero(ref_grads[0][:, 0]) > 0
+    torch.testing.assert_close(grads[0][:, 1:], ref_grads[0][:, 1:], rtol=1e-10, atol=1e-12)
+    for g, r in zip(grads[1:], ref_grads[1:]):
+        torch.testing.assert_close(g, r, rtol=1e-10, atol=1e-12)
 
 
 def test_backend_choice_errors_are_clear(monkeypatch):
