@@ -12,7 +12,8 @@ through the autograd graph of every one of them. ``gru_recurrence`` instead
   batched product at the end.
 
 The input projections ``x W_ih^T + b_ih`` of all time steps are one matrix product outside the
-recurrence (ordinary autograd). The gates follow PyTorch's ``nn.GRU`` exactly (``r``, ``z``,
+recurrence (ordinary autograd); for embedded tokens, ``gru_recurrence_tokens`` computes them once
+per vocabulary row and looks them up per token. The gates follow PyTorch's ``nn.GRU`` exactly (``r``, ``z``,
 ``n`` in that order, ``b_hn`` inside the reset gate's product), so its parameters can be used as
 they are; ``tests/agent/test_rnn.py`` checks outputs and gradients against ``nn.GRU``.
 
