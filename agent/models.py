@@ -161,9 +161,10 @@ class InstructionEncoder(nn.Module):
     instruction. The final state is then the sum of the forward state at the last token
     and the backward state at the first.
 
-    On a CPU the GRUs run through ``agent.rnn.gru_recurrence_tokens`` (both directions in one stacked
-    recurrence, a hand-written backward pass, the input projection once per vocabulary word; ``scripts/bench_update.py`` times an update with
-    each) with the ``nn.GRU`` modules' own parameters;
+    On a CPU the GRUs run through ``agent.rnn.gru_recurrence_tokens`` (both directions in one
+    stacked recurrence, a hand-written backward pass, the input projection once per vocabulary
+    word; ``scripts/bench_update.py`` times an update with each) with the ``nn.GRU`` modules' own
+    parameters;
     elsewhere, or with ``use_recurrence = False``, through ``nn.GRU``. Both compute the same
     function (``tests/agent/test_rnn.py``).
     """

@@ -169,7 +169,7 @@ def gru_recurrence(x: torch.Tensor, w_ih: torch.Tensor, w_hh: torch.Tensor,
     """
     s, b, length, e = x.shape
     gi = torch.baddbmm(b_ih[:, None, :], x.reshape(s, b * length, e), w_ih.transpose(1, 2))
-    return _recurrence(gi.reshape(s, b, length, -1), x, w_ih, w_hh, b_ih, b_hh, grad_stacks, backend, lengths)
+    return _recurrence(gi.reshape(s, b, length, -1), w_ih, w_hh, b_ih, b_hh, grad_stacks, backend, lengths)
 
 
 def gru_recurrence_tokens(table: torch.Tensor, tokens: torch.Tensor, w_ih: torch.Tensor, w_hh: torch.Tensor,
@@ -191,18 +191,17 @@ def gru_recurrence_tokens(table: torch.Tensor, tokens: torch.Tensor, w_ih: torch
     proj = torch.cat([b_ih[:, None, :], proj], dim=1).reshape(s * v, -1)  # the padding row: b_ih alone
     offset = torch.arange(s, device=tokens.device)[:, None, None] * v
     gi = torch.nn.functional.embedding(tokens + offset, proj)  # (S, B, L, 3D)
-    return _recurrence(gi, table, w_ih, w_hh, b_ih, b_hh, grad_stacks, backend, lengths)
+    return _recurrence(gi, w_ih, w_hh, b_ih, b_hh, grad_stacks, backend, lengths)
 
 
-def _recurrence(gi: torch.Tensor, x: torch.Tensor, w_ih: torch.Tensor, w_hh: torch.Tensor, b_ih: torch.Tensor,
-                b_hh: torch.Tensor, grad_stacks: int | None, backend: str | None,
-                lengths: torch.Tensor | None) -> torch.Tensor:
-    """The recurrence over input projections gi (S, B, L, 3D); x and the weights pick the backend."""
+def _recurrence(gi: torch.Tensor, w_ih: torch.Tensor, w_hh: torch.Tensor, b_ih: torch.Tensor, b_hh: torch.Tensor,
+                grad_stacks: int | None, backend: str | None, lengths: torch.Tensor | None) -> torch.Tensor:
+    """The recurrence over input projections gi (S, B, L, 3D); their dtype and device pick the backend."""
     s, b, length, _ = gi.shape
     grad_stacks = s if grad_stacks is None else int(grad_stacks)
     if not 1 <= grad_stacks <= s:
         raise ValueError(f"grad_stacks must be between 1 and the {s} stacked GRUs, got {grad_stacks}")
-    lib = _kernel(backend, x, w_ih, w_hh, b_ih, b_hh)
+    lib = _kernel(backend, gi, w_ih, w_hh, b_ih, b_hh)
     if lib is not None:
         return _GRUKernel.apply(gi, w_hh, b_hh, grad_stacks, lib, lengths)
     hs = _GRURecurrence.apply(gi, w_hh, b_hh, grad_stacks)
