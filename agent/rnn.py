@@ -179,7 +179,7 @@ def gru_recurrence_tokens(table: torch.Tensor, tokens: torch.Tensor, w_ih: torch
     building x: the input projection x W_ih^T + b_ih is a function of the token alone, so it is
     computed once per vocabulary entry (V rows per stack) and looked up per token, where
     ``gru_recurrence`` multiplies every token of the batch (B L rows per stack, a few thousand in
-    an update, against a vocabulary of a few dozen words).
+    an update, against the 145 words of the default vocabulary).
 
     ``table``: (S, V, E) each stack's embedding table, whose row 0 is the padding token's (zeros,
     as ``nn.Embedding(padding_idx=0)`` keeps it: like there, it gets no gradient); ``tokens``:
